@@ -1,0 +1,429 @@
+"""A point-mass quadrotor with thrust, tilt and drag limits, a lagged attitude and a tracking controller.
+
+One model flies both the dataset's expert trajectories and the simulated ArduPilot vehicle, so the
+motion the planner learns from is the motion the simulated vehicle can actually fly.
+
+Frames: world ENU (z up), body FLU; quaternions [w, x, y, z] rotate body vectors into the world.
+The model is deterministic: the same state, targets and time steps give the same trajectory.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+GRAVITY = 9.80665  # [m/s^2]
+_UP = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Physical limits and controller gains of the vehicle (SI units).
+
+    Drag force is -(drag_linear * v + drag_quadratic * |v| * v) [N]; the thrust direction and the
+    yaw follow their commands through a first-order lag of attitude_time_constant_s.
+    """
+
+    mass_kg: float = 1.5
+    thrust_to_weight: float = 2.5
+    max_tilt_rad: float = math.radians(35.0)
+    drag_linear: float = 0.10  # [N/(m/s)]
+    drag_quadratic: float = 0.05  # [N/(m/s)^2]
+    attitude_time_constant_s: float = 0.08
+    max_speed_mps: float = 5.0  # horizontal speed limit of the velocity reference
+    max_climb_mps: float = 2.5  # vertical speed limit of the velocity reference
+    max_yaw_rate_rps: float = math.radians(120.0)
+    radius_m: float = 0.2  # collision radius used by planners and checks
+    floor_z_m: float = 0.0
+    physics_rate_hz: float = 200.0
+    # Cascaded P (position) -> P (velocity) gains; the velocity loop is kept well below the attitude
+    # bandwidth (1 / attitude_time_constant_s) so the lag does not make it ring.
+    position_gain: float = 1.6  # [1/s]
+    velocity_gain: float = 4.0  # [1/s]
+
+    def __post_init__(self) -> None:
+        positive = {
+            "mass_kg": self.mass_kg,
+            "attitude_time_constant_s": self.attitude_time_constant_s,
+            "max_speed_mps": self.max_speed_mps,
+            "max_climb_mps": self.max_climb_mps,
+            "max_yaw_rate_rps": self.max_yaw_rate_rps,
+            "physics_rate_hz": self.physics_rate_hz,
+            "position_gain": self.position_gain,
+            "velocity_gain": self.velocity_gain,
+        }
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(
+                    f"QuadrotorParams.{name} must be a finite number > 0, got {value!r}"
+                )
+        if not (math.isfinite(self.thrust_to_weight) and self.thrust_to_weight > 1.0):
+            raise ValueError(
+                f"QuadrotorParams.thrust_to_weight must be > 1 (the vehicle must lift itself), "
+                f"got {self.thrust_to_weight!r}"
+            )
+        if not (0.0 < self.max_tilt_rad < math.radians(80.0)):
+            raise ValueError(
+                f"QuadrotorParams.max_tilt_rad must be in (0, 80 deg), got {self.max_tilt_rad!r} rad"
+            )
+        for name in ("drag_linear", "drag_quadratic", "radius_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(
+                    f"QuadrotorParams.{name} must be a finite number >= 0, got {value!r}"
+                )
+        if not math.isfinite(self.floor_z_m):
+            raise ValueError(f"QuadrotorParams.floor_z_m must be finite, got {self.floor_z_m!r}")
+        if self.attitude_time_constant_s < 2.0 / self.physics_rate_hz:
+            raise ValueError(
+                "QuadrotorParams.attitude_time_constant_s must be at least two physics steps "
+                f"({2.0 / self.physics_rate_hz:.4f} s at {self.physics_rate_hz} Hz), "
+                f"got {self.attitude_time_constant_s}"
+            )
+
+    @property
+    def max_thrust_n(self) -> float:
+        return self.thrust_to_weight * self.mass_kg * GRAVITY
+
+    def drag_force(self, velocity: np.ndarray) -> np.ndarray:
+        """Aerodynamic drag [N] (3,) at world velocity [m/s] (3,)."""
+        v = np.asarray(velocity, dtype=float)
+        return -(self.drag_linear + self.drag_quadratic * float(np.linalg.norm(v))) * v
+
+
+@dataclass
+class QuadrotorState:
+    """Vehicle state. position [m] and velocity [m/s] in world ENU; orientation [w, x, y, z] body
+    FLU -> world ENU; angular_velocity [rad/s] in body FLU; time_s since the model started."""
+
+    position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    orientation: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    angular_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    on_ground: bool = False
+    time_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.position = _vector3(self.position, "position")
+        self.velocity = _vector3(self.velocity, "velocity")
+        self.angular_velocity = _vector3(self.angular_velocity, "angular_velocity")
+        q = np.asarray(self.orientation, dtype=float).reshape(-1)
+        if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
+            raise ValueError(
+                f"QuadrotorState.orientation must be a finite non-zero (4,) [w,x,y,z], got {q}"
+            )
+        self.orientation = q / np.linalg.norm(q)
+
+    def copy(self) -> QuadrotorState:
+        return QuadrotorState(
+            self.position.copy(),
+            self.velocity.copy(),
+            self.orientation.copy(),
+            self.angular_velocity.copy(),
+            self.on_ground,
+            self.time_s,
+        )
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """3x3 rotation body FLU -> world ENU."""
+        return quaternion_to_matrix(self.orientation)
+
+    @property
+    def roll_pitch_yaw(self) -> tuple[float, float, float]:
+        """ZYX Euler angles [rad] of the body in the world."""
+        return matrix_to_roll_pitch_yaw(self.rotation)
+
+    @property
+    def yaw(self) -> float:
+        return self.roll_pitch_yaw[2]
+
+    @property
+    def tilt_rad(self) -> float:
+        """Angle [rad] between the body z axis (thrust direction) and world up."""
+        return float(np.arccos(np.clip(self.rotation[2, 2], -1.0, 1.0)))
+
+
+@dataclass(frozen=True)
+class TrackingTarget:
+    """A setpoint in world ENU with optional parts, like ArduPilot's SET_POSITION_TARGET type_mask.
+
+    - position only: fly to and hold the position;
+    - velocity only: track the velocity (position ignored);
+    - position + velocity (+ acceleration): track a trajectory with feed-forward;
+    - acceleration alone is added as feed-forward to whatever else is given;
+    - nothing given: brake to zero velocity.
+    yaw [rad] (ENU, from +x towards +y) or yaw_rate [rad/s]; with neither, the heading is kept.
+    """
+
+    position: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    acceleration: np.ndarray | None = None
+    yaw: float | None = None
+    yaw_rate: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("position", "velocity", "acceleration"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, _vector3(value, f"TrackingTarget.{name}"))
+        for name in ("yaw", "yaw_rate"):
+            value = getattr(self, name)
+            if value is not None and not math.isfinite(value):
+                raise ValueError(f"TrackingTarget.{name} must be finite, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ThrustCommand:
+    """Controller output: thrust vector [N] (3,) in world ENU and the commanded yaw [rad]."""
+
+    thrust: np.ndarray
+    yaw: float
+
+
+class TrackingController:
+    """Cascaded position -> velocity -> acceleration controller producing a limited thrust vector.
+
+    Vertical thrust has priority: the horizontal part is cut to respect both the tilt limit and the
+    maximum total thrust, as ArduPilot's attitude controller does when it saturates.
+    """
+
+    def __init__(self, params: QuadrotorParams) -> None:
+        self.params = params
+
+    def command(self, state: QuadrotorState, target: TrackingTarget, dt: float) -> ThrustCommand:
+        """Thrust [N] and yaw [rad] for ``target`` given ``state``; dt [s] integrates yaw_rate."""
+        p = self.params
+        velocity_ref = np.zeros(3) if target.velocity is None else target.velocity.copy()
+        if target.position is not None:
+            velocity_ref += p.position_gain * (target.position - state.position)
+        velocity_ref = _limit_velocity(velocity_ref, p.max_speed_mps, p.max_climb_mps)
+        accel = p.velocity_gain * (velocity_ref - state.velocity)
+        if target.acceleration is not None:
+            accel += target.acceleration
+        # Cancel gravity and drag, so the loops see a double integrator.
+        thrust = p.mass_kg * (accel + GRAVITY * _UP) - p.drag_force(state.velocity)
+        return ThrustCommand(limit_thrust(thrust, p), self._yaw_command(state, target, dt))
+
+    def _yaw_command(self, state: QuadrotorState, target: TrackingTarget, dt: float) -> float:
+        if target.yaw is not None:
+            return float(target.yaw)
+        if target.yaw_rate is not None:
+            rate = float(
+                np.clip(
+                    target.yaw_rate, -self.params.max_yaw_rate_rps, self.params.max_yaw_rate_rps
+                )
+            )
+            return state.yaw + rate * dt
+        return state.yaw
+
+
+def limit_thrust(thrust: np.ndarray, params: QuadrotorParams) -> np.ndarray:
+    """Clip a world thrust vector [N] (3,) to [0, max thrust] with tilt <= max_tilt_rad, keeping the
+    vertical component first and shortening the horizontal one."""
+    vertical = float(np.clip(thrust[2], 0.0, params.max_thrust_n))
+    horizontal = np.asarray(thrust[:2], dtype=float)
+    h_norm = float(np.linalg.norm(horizontal))
+    h_max = min(
+        vertical * math.tan(params.max_tilt_rad),
+        math.sqrt(max(params.max_thrust_n**2 - vertical**2, 0.0)),
+    )
+    if h_norm > h_max:
+        horizontal = horizontal * (h_max / h_norm)
+    return np.array([horizontal[0], horizontal[1], vertical])
+
+
+class Quadrotor:
+    """The vehicle: integrates gravity, thrust, drag, attitude lag and floor contact at a fixed rate.
+
+    ``step(dt, target)`` advances by dt [s] in equal substeps of at most 1 / physics_rate_hz;
+    ``target=None`` means motors idle (disarmed: no thrust).
+    """
+
+    def __init__(
+        self, params: QuadrotorParams | None = None, state: QuadrotorState | None = None
+    ) -> None:
+        self.params = params or QuadrotorParams()
+        self.controller = TrackingController(self.params)
+        self._state = (state or QuadrotorState()).copy()
+        if self._state.position[2] <= self.params.floor_z_m:
+            self._state.position[2] = self.params.floor_z_m
+            self._state.on_ground = True
+        self._thrust_magnitude = 0.0 if self._state.on_ground else self.params.mass_kg * GRAVITY
+
+    @property
+    def state(self) -> QuadrotorState:
+        """A copy of the current state."""
+        return self._state.copy()
+
+    def reset(self, state: QuadrotorState) -> None:
+        """Place the vehicle in ``state`` (e.g. a sampled start with velocity v0)."""
+        self.__init__(self.params, state)
+
+    def step(self, dt: float, target: TrackingTarget | None) -> QuadrotorState:
+        """Advance by dt [s] (> 0) tracking ``target`` (None: motors idle). Returns the new state."""
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"Quadrotor.step: dt must be a finite number > 0, got {dt!r}")
+        n_sub = max(1, math.ceil(dt * self.params.physics_rate_hz - 1e-9))
+        sub_dt = dt / n_sub
+        for _ in range(n_sub):
+            self._substep(sub_dt, target)
+        return self.state
+
+    def _substep(self, dt: float, target: TrackingTarget | None) -> None:
+        p, s = self.params, self._state
+        rotation = s.rotation
+        if target is None:
+            thrust_dir_cmd, thrust_cmd, yaw_cmd = rotation[:, 2], 0.0, s.yaw
+        else:
+            cmd = self.controller.command(s, target, dt)
+            thrust_cmd = float(np.linalg.norm(cmd.thrust))
+            thrust_dir_cmd = cmd.thrust / thrust_cmd if thrust_cmd > 1e-9 else rotation[:, 2]
+            yaw_cmd = cmd.yaw
+        # First-order lag on thrust direction, magnitude and yaw: a stand-in for the attitude loop.
+        alpha = 1.0 - math.exp(-dt / p.attitude_time_constant_s)
+        thrust_dir = rotation[:, 2] + alpha * (thrust_dir_cmd - rotation[:, 2])
+        thrust_dir = _clip_tilt(thrust_dir / np.linalg.norm(thrust_dir), p.max_tilt_rad)
+        self._thrust_magnitude += alpha * (thrust_cmd - self._thrust_magnitude)
+        yaw = s.yaw
+        yaw_step = float(
+            np.clip(_wrap(yaw_cmd - yaw) * alpha, -p.max_yaw_rate_rps * dt, p.max_yaw_rate_rps * dt)
+        )
+        new_rotation = rotation_from_thrust_and_yaw(thrust_dir, yaw + yaw_step)
+
+        force = (
+            self._thrust_magnitude * thrust_dir
+            + p.drag_force(s.velocity)
+            - p.mass_kg * GRAVITY * _UP
+        )
+        accel = force / p.mass_kg
+        # Semi-implicit Euler: stable for the drag and gain ranges used here.
+        velocity = s.velocity + accel * dt
+        position = s.position + velocity * dt
+        on_ground = False
+        if position[2] <= p.floor_z_m:
+            position[2] = p.floor_z_m
+            # Resting on the floor: friction stops the vehicle until thrust exceeds weight.
+            if velocity[2] <= 0.0:
+                velocity = np.zeros(3)
+                on_ground = accel[2] <= 0.0
+        s.angular_velocity = _body_rate(rotation, new_rotation, dt)
+        s.position, s.velocity, s.on_ground = position, velocity, on_ground
+        s.orientation = matrix_to_quaternion(new_rotation)
+        s.time_s += dt
+
+
+def rotation_from_thrust_and_yaw(thrust_dir: np.ndarray, yaw: float) -> np.ndarray:
+    """Body FLU -> world rotation whose z axis is ``thrust_dir`` (unit (3,)) and whose heading is yaw."""
+    b3 = np.asarray(thrust_dir, dtype=float)
+    heading = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    b2 = np.cross(b3, heading)
+    b2 /= np.linalg.norm(b2)
+    b1 = np.cross(b2, b3)
+    return np.column_stack([b1, b2, b3])
+
+
+def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
+    """[w, x, y, z] unit quaternion -> 3x3 rotation matrix."""
+    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
+    """3x3 rotation matrix -> [w, x, y, z] unit quaternion with w >= 0."""
+    m = np.asarray(r, dtype=float)
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0:
+        s = 2.0 * math.sqrt(trace + 1.0)
+        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return -q if q[0] < 0 else q
+
+
+def matrix_to_roll_pitch_yaw(r: np.ndarray) -> tuple[float, float, float]:
+    """3x3 rotation -> ZYX Euler (roll, pitch, yaw) [rad]."""
+    m = np.asarray(r, dtype=float)
+    roll = math.atan2(m[2, 1], m[2, 2])
+    pitch = math.asin(float(np.clip(-m[2, 0], -1.0, 1.0)))
+    yaw = math.atan2(m[1, 0], m[0, 0])
+    return roll, pitch, yaw
+
+
+def roll_pitch_yaw_to_quaternion(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """ZYX Euler (roll, pitch, yaw) [rad] -> [w, x, y, z]."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
+
+
+def _vector3(value: object, name: str) -> np.ndarray:
+    v = np.asarray(value, dtype=float).reshape(-1)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} must be a finite (3,) vector, got {value!r}")
+    return v.copy()
+
+
+def _limit_velocity(v: np.ndarray, max_horizontal: float, max_vertical: float) -> np.ndarray:
+    h = float(np.linalg.norm(v[:2]))
+    out = v.copy()
+    if h > max_horizontal:
+        out[:2] *= max_horizontal / h
+    out[2] = float(np.clip(out[2], -max_vertical, max_vertical))
+    return out
+
+
+def _clip_tilt(direction: np.ndarray, max_tilt: float) -> np.ndarray:
+    """Unit vector ``direction`` rotated towards up so its angle from up is at most max_tilt."""
+    if direction[2] >= math.cos(max_tilt):
+        return direction
+    h = direction[:2]
+    h_norm = float(np.linalg.norm(h))
+    if h_norm < 1e-12:
+        return _UP.copy()
+    return np.array([*(h / h_norm * math.sin(max_tilt)), math.cos(max_tilt)])
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _body_rate(r0: np.ndarray, r1: np.ndarray, dt: float) -> np.ndarray:
+    """Body angular velocity [rad/s] taking r0 to r1 in dt (log map of r0^T r1)."""
+    delta = r0.T @ r1
+    cos_angle = float(np.clip((np.trace(delta) - 1.0) / 2.0, -1.0, 1.0))
+    angle = math.acos(cos_angle)
+    axis_scaled = np.array(
+        [delta[2, 1] - delta[1, 2], delta[0, 2] - delta[2, 0], delta[1, 0] - delta[0, 1]]
+    )
+    if angle < 1e-9:
+        return axis_scaled / (2.0 * dt)
+    return axis_scaled * (angle / (2.0 * math.sin(angle) * dt))
