@@ -1,0 +1,1 @@
+"""Reliability service: the distilled MiT-B0 student that marks where perception cannot be trusted."""
