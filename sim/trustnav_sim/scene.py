@@ -1,0 +1,431 @@
+"""Warehouse scenes: the JSON file format a person can write by hand, and a seeded generator.
+
+A scene is boxes (each with a material) inside an axis-aligned room whose floor, ceiling and walls
+are solid, plus point lights. World frame ENU, z up, metres, yaw in radians about +z."""
+
+import json
+import logging
+import math
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from trustnav_sim.materials import Material
+
+logger = logging.getLogger(__name__)
+
+
+class SceneError(ValueError):
+    """A scene file or scene value is malformed; the message names the file and the field."""
+
+
+def _finite3(v: tuple[float, float, float]) -> tuple[float, float, float]:
+    if not all(math.isfinite(x) for x in v):
+        raise ValueError(f"must be three finite numbers, got {list(v)}")
+    return v
+
+
+Vec3 = Annotated[tuple[float, float, float], AfterValidator(_finite3)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Box(_Strict):
+    """An oriented box: centre [m], full edge lengths [m] along its own x, y, z, yaw about +z [rad]."""
+
+    center: Vec3
+    size: Vec3
+    yaw: float = 0.0
+    material: Material
+
+    @model_validator(mode="after")
+    def _check(self) -> "Box":
+        if min(self.size) <= 0.0:
+            raise ValueError(f"size must be positive along every axis, got {list(self.size)}")
+        if not math.isfinite(self.yaw):
+            raise ValueError(f"yaw must be finite, got {self.yaw}")
+        if self.material is Material.NONE:
+            raise ValueError("material 'none' is for pixels that hit nothing, not for a box")
+        return self
+
+
+class Light(_Strict):
+    """A point light. ``intensity`` I lights an albedo-1 surface facing it at d metres to I/d^2
+    (1.0 is white at the default exposure)."""
+
+    position: Vec3
+    intensity: float = Field(ge=0.0, allow_inf_nan=False)
+
+
+class Scene(_Strict):
+    """A warehouse: room ``bounds`` [[xmin,ymin,zmin],[xmax,ymax,zmax]] (its six faces are solid),
+    ``boxes``, ``lights``, an ``ambient`` light level, and optional ``start`` / ``goal`` points."""
+
+    name: str = Field(min_length=1)
+    bounds: tuple[Vec3, Vec3]
+    boxes: list[Box]
+    lights: list[Light]
+    ambient: float = Field(default=0.3, ge=0.0, le=2.0)
+    start: Vec3 | None = None
+    goal: Vec3 | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> "Scene":
+        lo, hi = self.bounds
+        if not all(a < b for a, b in zip(lo, hi, strict=True)):
+            raise ValueError(
+                f"bounds must have min < max on every axis, got {[list(lo), list(hi)]}"
+            )
+        for label, point in (("start", self.start), ("goal", self.goal)):
+            if point is not None and not all(
+                a < p < b for a, p, b in zip(lo, point, hi, strict=True)
+            ):
+                raise ValueError(f"{label} {list(point)} lies outside the bounds")
+        return self
+
+    @property
+    def bounds_array(self) -> np.ndarray:
+        """float64 (2, 3): row 0 the minimum corner, row 1 the maximum corner [m]."""
+        return np.asarray(self.bounds, dtype=np.float64)
+
+
+def _describe(error: ValidationError) -> str:
+    parts = []
+    for e in error.errors():
+        where = ".".join(str(x) for x in e["loc"]) or "(top level)"
+        msg = e["msg"]
+        if e["type"] == "missing":
+            msg = f"missing field '{e['loc'][-1]}'"
+        elif e["type"] == "extra_forbidden":
+            msg = f"unknown field '{e['loc'][-1]}'"
+        parts.append(f"{where}: {msg}")
+    return "; ".join(parts)
+
+
+def scene_from_dict(data: object, source: str = "<scene>") -> Scene:
+    """Validate a decoded JSON value as a Scene; SceneError names ``source`` and each bad field."""
+    try:
+        return Scene.model_validate(data)
+    except ValidationError as error:
+        raise SceneError(f"{source}: {_describe(error)}") from None
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read a scene JSON file. Raises SceneError naming the file and the field that is wrong."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise SceneError(f"{path}: cannot read scene file: {error.strerror}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise SceneError(f"{path}: not valid JSON (line {error.lineno}: {error.msg})") from None
+    return scene_from_dict(data, str(path))
+
+
+def save_scene(scene: Scene, path: str | Path) -> None:
+    """Write ``scene`` as indented JSON that load_scene reads back to an equal Scene."""
+    Path(path).write_text(json.dumps(scene.model_dump(mode="json"), indent=1) + "\n")
+
+
+class SceneConfig(_Strict):
+    """Knobs of the procedural warehouse. Ranges are (min, max) drawn uniformly per seed."""
+
+    length_m: tuple[float, float] = (18.0, 28.0)
+    width_m: tuple[float, float] = (12.0, 18.0)
+    height_m: tuple[float, float] = (4.5, 6.0)
+    shelf_rows: tuple[int, int] = (2, 3)
+    aisle_width_m: tuple[float, float] = (2.4, 3.5)
+    shelf_height_m: tuple[float, float] = (2.2, 3.2)
+    #: 0..1: share of shelf slots holding cargo and the number of loose pallets and boxes.
+    clutter: float = Field(default=0.6, ge=0.0, le=1.0)
+    #: 0..1: how many glass partitions, mirrors, glossy zones, windows and skylights.
+    hazard_density: float = Field(default=0.6, ge=0.0, le=1.0)
+    pillar_spacing_m: float = Field(default=6.0, gt=1.0)
+    lamp_spacing_m: float = Field(default=5.0, gt=1.0)
+    lamp_intensity: float = Field(default=7.0, ge=0.0)
+
+    @model_validator(mode="after")
+    def _check(self) -> "SceneConfig":
+        for name in (
+            "length_m",
+            "width_m",
+            "height_m",
+            "shelf_rows",
+            "aisle_width_m",
+            "shelf_height_m",
+        ):
+            lo, hi = getattr(self, name)
+            if not 0 < lo <= hi:
+                raise ValueError(f"{name} must be (min, max) with 0 < min <= max, got {(lo, hi)}")
+        if self.length_m[0] < 10.0 or self.width_m[0] < 8.0:
+            raise ValueError(
+                "the warehouse needs length_m >= 10 and width_m >= 8 to fit its layout"
+            )
+        if self.height_m[0] < 3.0:
+            raise ValueError(f"height_m must be at least 3 m, got {self.height_m}")
+        return self
+
+
+class _Builder:
+    """Collects boxes for one generated scene; rounding keeps the JSON short and readable."""
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+        self.boxes: list[Box] = []
+        self.lights: list[Light] = []
+
+    def box(self, center, size, material: Material, yaw: float = 0.0) -> None:
+        self.boxes.append(
+            Box(
+                center=tuple(round(float(c), 3) for c in center),
+                size=tuple(round(float(s), 3) for s in size),
+                yaw=round(float(yaw), 4),
+                material=material,
+            )
+        )
+
+    def light(self, position, intensity: float) -> None:
+        pos = tuple(round(float(c), 3) for c in position)
+        self.lights.append(Light(position=pos, intensity=round(float(intensity), 3)))
+
+    def uniform(self, span: tuple[float, float]) -> float:
+        return float(self.rng.uniform(span[0], span[1]))
+
+
+def _shelf_unit(
+    b: _Builder, x0: float, x1: float, y: float, depth: float, height: float, fill: float
+) -> None:
+    """A pallet rack along x from x0 to x1 centred on y: uprights, beams, decks and cargo."""
+    levels = max(2, round(height / 1.0))
+    post = 0.08
+    for x in (x0 + post / 2, x1 - post / 2):
+        for dy in (-depth / 2 + post / 2, depth / 2 - post / 2):
+            b.box((x, y + dy, height / 2), (post, post, height), Material.DIFFUSE)
+    for k in range(levels):
+        z = 0.15 + k * (height - 0.2) / (levels - 1) if levels > 1 else 0.15
+        b.box(((x0 + x1) / 2, y, z), (x1 - x0 - 2 * post, depth, 0.05), Material.DIFFUSE)
+        if k == levels - 1:
+            continue
+        x = x0 + post + 0.05
+        gap = (height - 0.2) / (levels - 1) - 0.15
+        while x < x1 - post - 0.4:
+            w = b.uniform((0.4, 1.1))
+            w = min(w, x1 - post - 0.05 - x)
+            if b.rng.random() < fill and w > 0.3:
+                h = b.uniform((0.3, max(0.35, gap)))
+                d = b.uniform((0.5, depth - 0.05))
+                b.box(
+                    (x + w / 2, y + b.uniform((-0.05, 0.05)), z + 0.025 + h / 2),
+                    (w, d, h),
+                    Material.DIFFUSE,
+                )
+            x += w + 0.05
+
+
+def _free(
+    rect: tuple[float, float, float, float], taken: list[tuple[float, float, float, float]]
+) -> bool:
+    x0, y0, x1, y1 = rect
+    return all(x1 <= a0 or x0 >= a1 or y1 <= b0 or y0 >= b1 for a0, b0, a1, b1 in taken)
+
+
+def generate_scene(seed: int, config: SceneConfig | None = None) -> Scene:
+    """A procedural warehouse, the same for the same (seed, config).
+
+    Layout: shelf rows along x on one side, an open floor on the other with pillars, pallets,
+    glass partitions with a glass door, mirror panels, glossy floor zones; windows on the walls,
+    skylights and lamps on the ceiling."""
+    cfg = config or SceneConfig()
+    rng = np.random.default_rng(seed)
+    b = _Builder(rng)
+    length, width, height = b.uniform(cfg.length_m), b.uniform(cfg.width_m), b.uniform(cfg.height_m)
+    hz = cfg.hazard_density
+
+    # Shelves on one side (y high or y low), leaving an open floor of at least ~40% of the width.
+    rows = int(rng.integers(cfg.shelf_rows[0], cfg.shelf_rows[1] + 1))
+    shelves_high = bool(rng.random() < 0.5)
+    aisle = b.uniform(cfg.aisle_width_m)
+    depth = 1.0
+    taken: list[tuple[float, float, float, float]] = []
+    max_rows = int((width * 0.6 - 1.0) // (depth + aisle))
+    rows = max(1, min(rows, max_rows))
+    for r in range(rows):
+        offset = 1.0 + aisle / 2 + depth / 2 + r * (depth + aisle) if r else 1.2 + depth / 2
+        y = width - offset if shelves_high else offset
+        x = 1.5
+        shelf_h = b.uniform(cfg.shelf_height_m)
+        while x < length - 3.0:
+            unit = b.uniform((2.0, 3.0))
+            if x + unit > length - 1.5:
+                break
+            _shelf_unit(b, x, x + unit, y, depth, shelf_h, cfg.clutter)
+            x += unit
+            if rng.random() < 0.25:
+                x += b.uniform((2.0, 3.0))  # a cross aisle
+        taken.append((1.4, y - depth / 2 - 0.3, x + 0.1, y + depth / 2 + 0.3))
+    shelf_edge = (
+        width - (1.0 + rows * (depth + aisle)) if shelves_high else 1.0 + rows * (depth + aisle)
+    )
+    open_lo, open_hi = (0.6, shelf_edge - 0.6) if shelves_high else (shelf_edge + 0.6, width - 0.6)
+
+    # Pillars on a grid over the open floor.
+    nx = max(1, int(length // cfg.pillar_spacing_m))
+    for i in range(1, nx + 1):
+        px = i * length / (nx + 1)
+        py = (open_lo + open_hi) / 2 + b.uniform((-0.5, 0.5))
+        b.box((px, py, height / 2), (0.4, 0.4, height), Material.DIFFUSE)
+        taken.append((px - 0.5, py - 0.5, px + 0.5, py + 0.5))
+
+    def place(sx: float, sy: float, tries: int = 30) -> tuple[float, float] | None:
+        for _ in range(tries):
+            cx = b.uniform((1.0 + sx / 2, length - 1.0 - sx / 2))
+            cy = b.uniform((open_lo + sy / 2, max(open_lo + sy / 2, open_hi - sy / 2)))
+            rect = (cx - sx / 2 - 0.4, cy - sy / 2 - 0.4, cx + sx / 2 + 0.4, cy + sy / 2 + 0.4)
+            if _free(rect, taken):
+                taken.append(rect)
+                return cx, cy
+        return None
+
+    # Glass partitions: a line of panes between thin posts, sometimes across the open floor.
+    for _ in range(1 + round(hz * 3)):
+        panes = int(rng.integers(1, 4))
+        pane_w = b.uniform((1.0, 1.6))
+        total = panes * pane_w
+        along_x = bool(rng.random() < 0.5)
+        sx, sy = (total, 0.1) if along_x else (0.1, min(total, open_hi - open_lo - 0.2))
+        if not along_x:
+            panes = max(1, int(sy // pane_w))
+            total = panes * pane_w
+            sy = total
+        spot = place(sx, sy)
+        if spot is None:
+            continue
+        cx, cy = spot
+        pane_h = b.uniform((2.0, min(3.0, height - 0.5)))
+        for k in range(panes):
+            t = -total / 2 + (k + 0.5) * pane_w
+            c = (cx + t, cy) if along_x else (cx, cy + t)
+            size = (pane_w - 0.06, 0.02, pane_h) if along_x else (0.02, pane_w - 0.06, pane_h)
+            b.box((c[0], c[1], pane_h / 2), size, Material.GLASS)
+        for k in range(panes + 1):
+            t = -total / 2 + k * pane_w
+            c = (cx + t, cy) if along_x else (cx, cy + t)
+            b.box((c[0], c[1], pane_h / 2), (0.05, 0.05, pane_h), Material.DIFFUSE)
+
+    # A wall segment with a closed glass door across part of the open floor.
+    if rng.random() < 0.3 + 0.6 * hz:
+        spot = place(3.2, 0.2)
+        if spot is not None:
+            cx, cy = spot
+            door_h = 2.1
+            for side in (-1, 1):
+                b.box((cx + side * 1.05, cy, 1.2), (1.1, 0.12, 2.4), Material.DIFFUSE)
+            b.box((cx, cy, door_h / 2 + 0.01), (0.98, 0.02, door_h), Material.GLASS)
+            b.box((cx, cy, (door_h + 2.4) / 2 + 0.01), (1.0, 0.12, 2.4 - door_h), Material.DIFFUSE)
+
+    # Mirror panels on the walls (facing in) and free-standing.
+    for _ in range(round(hz * 3)):
+        w, h = b.uniform((1.0, 2.0)), b.uniform((1.5, 2.2))
+        z = 0.3 + h / 2
+        wall = int(rng.integers(0, 3))
+        if wall == 0:
+            b.box(
+                (b.uniform((1.5, length - 1.5)), 0.015 if not shelves_high else width - 0.015, z),
+                (w, 0.02, h),
+                Material.MIRROR,
+            )
+        elif wall == 1:
+            b.box(
+                (0.015, b.uniform((open_lo + w / 2, max(open_lo + w / 2, open_hi - w / 2))), z),
+                (0.02, w, h),
+                Material.MIRROR,
+            )
+        else:
+            spot = place(w, 0.1)
+            if spot is not None:
+                b.box(
+                    (spot[0], spot[1], z), (w, 0.02, h), Material.MIRROR, yaw=b.uniform((-0.4, 0.4))
+                )
+
+    # Glossy floor zones (polished concrete, spills).
+    for _ in range(round(hz * 3)):
+        sx, sy = b.uniform((1.5, 5.0)), b.uniform((1.0, min(4.0, open_hi - open_lo)))
+        cx = b.uniform((sx / 2 + 0.2, length - sx / 2 - 0.2))
+        cy = b.uniform((open_lo + sy / 2, max(open_lo + sy / 2, open_hi - sy / 2)))
+        b.box((cx, cy, 0.005), (sx, sy, 0.01), Material.GLOSSY)
+
+    # Bright windows on the end walls and the open side wall, skylights in the ceiling.
+    for _ in range(round(hz * 3)):
+        w, h = b.uniform((1.2, 3.0)), b.uniform((0.8, 1.5))
+        z = b.uniform((1.8, height - h / 2 - 0.3))
+        choice = int(rng.integers(0, 3))
+        if choice == 0:
+            b.box(
+                (0.025, b.uniform((open_lo + w / 2, max(open_lo + w / 2, open_hi - w / 2))), z),
+                (0.05, w, h),
+                Material.EMITTER,
+            )
+        elif choice == 1:
+            b.box(
+                (
+                    length - 0.025,
+                    b.uniform((open_lo + w / 2, max(open_lo + w / 2, open_hi - w / 2))),
+                    z,
+                ),
+                (0.05, w, h),
+                Material.EMITTER,
+            )
+        else:
+            y = 0.025 if not shelves_high else width - 0.025
+            b.box((b.uniform((w, length - w)), y, z), (w, 0.05, h), Material.EMITTER)
+    for _ in range(round(hz * 2)):
+        b.box(
+            (b.uniform((2.0, length - 2.0)), b.uniform((2.0, width - 2.0)), height - 0.025),
+            (b.uniform((1.0, 2.5)), b.uniform((1.0, 2.5)), 0.05),
+            Material.EMITTER,
+        )
+
+    # Lamps: a point light and a small emitting tube below the ceiling on a grid.
+    lx = max(1, int(length // cfg.lamp_spacing_m))
+    ly = max(1, int(width // cfg.lamp_spacing_m))
+    for i in range(lx):
+        for j in range(ly):
+            x = (i + 0.5) * length / lx
+            y = (j + 0.5) * width / ly
+            z = height - 0.3
+            b.light((x, y, z - 0.05), cfg.lamp_intensity)
+            b.box((x, y, z), (0.8, 0.12, 0.05), Material.EMITTER)
+
+    # Loose pallets with cargo on the open floor.
+    for _ in range(round(cfg.clutter * 6)):
+        yaw = float(rng.choice([0.0, math.pi / 2])) + b.uniform((-0.2, 0.2))
+        spot = place(1.4, 1.4)
+        if spot is None:
+            continue
+        cx, cy = spot
+        b.box((cx, cy, 0.075), (1.2, 0.8, 0.15), Material.DIFFUSE, yaw=yaw)
+        if rng.random() < 0.8:
+            h = b.uniform((0.4, 1.4))
+            b.box(
+                (cx, cy, 0.15 + h / 2),
+                (b.uniform((0.8, 1.15)), b.uniform((0.6, 0.78)), h),
+                Material.DIFFUSE,
+                yaw=yaw,
+            )
+
+    scene = Scene(
+        name=f"warehouse_{seed}",
+        bounds=((0.0, 0.0, 0.0), (round(length, 3), round(width, 3), round(height, 3))),
+        boxes=b.boxes,
+        lights=b.lights,
+    )
+    logger.debug(
+        "generated %s: %d boxes, %d lights", scene.name, len(scene.boxes), len(scene.lights)
+    )
+    return scene
