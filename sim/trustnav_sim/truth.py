@@ -29,7 +29,7 @@ class TrueDistanceField:
     Positive in free space, negative inside solids (and outside the room). ``cell_m`` is the size
     of the spatial groups queries are split into; it changes speed, never the result."""
 
-    def __init__(self, scene: Scene, cell_m: float = 2.0) -> None:
+    def __init__(self, scene: Scene, cell_m: float = 1.0) -> None:
         if cell_m <= 0:
             raise ValueError(f"cell_m must be positive, got {cell_m}")
         self.scene = scene
