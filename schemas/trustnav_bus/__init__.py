@@ -1,0 +1,16 @@
+"""The zenoh runtime every trustnav service shares: settings, typed publish/subscribe, status, liveliness."""
+
+from trustnav_bus.node import Latest, Node, Publisher, Queryable, RequestError, Subscription
+from trustnav_bus.settings import BusSettings, ServiceSettings, SettingsError
+
+__all__ = [
+    "BusSettings",
+    "Latest",
+    "Node",
+    "Publisher",
+    "Queryable",
+    "RequestError",
+    "ServiceSettings",
+    "SettingsError",
+    "Subscription",
+]

@@ -1,0 +1,1 @@
+"""Planner service: the reliability-conditioned, guidance-steered diffusion trajectory planner."""

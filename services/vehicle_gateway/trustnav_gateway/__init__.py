@@ -1,0 +1,1 @@
+"""Vehicle gateway: MAVLink to ArduPilot, and the safety supervisor that guards every setpoint."""

@@ -1,0 +1,1 @@
+"""trustnav command line, process supervisor, introspection, recorder, replay and dashboard bridge."""
