@@ -1,0 +1,116 @@
+"""CHOMP potential, the trilinear ESDF lookup and the cost terms."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from trustnav_planner.costs import (
+    CostConfig,
+    EgoFrame,
+    EsdfGrid,
+    chomp_potential,
+    sanitize_layer,
+    trajectory_costs,
+)
+
+
+def test_chomp_three_branches_and_continuity() -> None:
+    eps = 0.4
+    d = torch.tensor([-0.5, -0.1, 0.0, 0.1, 0.4, 0.7], dtype=torch.float64)
+    expected = [0.5 + 0.2, 0.1 + 0.2, 0.2, (0.1 - 0.4) ** 2 / 0.8, 0.0, 0.0]
+    assert torch.allclose(chomp_potential(d, eps), torch.tensor(expected, dtype=torch.float64))
+    for at in (0.0, eps):
+        x = torch.tensor([at - 1e-7, at + 1e-7], dtype=torch.float64, requires_grad=True)
+        c = chomp_potential(x, eps)
+        c.sum().backward()
+        assert abs(float((c[0] - c[1]).detach())) < 1e-6  # value continuous
+        assert abs(float(x.grad[0] - x.grad[1])) < 1e-5  # slope continuous
+    x = torch.tensor([0.0], dtype=torch.float64, requires_grad=True)
+    chomp_potential(x + 1e-9, eps).backward()
+    assert float(x.grad) == pytest.approx(-1.0, abs=1e-6)
+
+
+def _linear_field(
+    shape=(6, 5, 4), res=0.5, origin=(1.0, -2.0, 0.5)
+) -> tuple[np.ndarray, tuple, float]:
+    ix, iy, iz = np.meshgrid(*[np.arange(n) for n in shape], indexing="ij")
+    x = origin[0] + ix * res
+    y = origin[1] + iy * res
+    z = origin[2] + iz * res
+    return (0.3 * x - 0.7 * y + 1.1 * z).astype(np.float32), origin, res
+
+
+def test_lookup_hits_voxel_centres_and_interpolates_linearly() -> None:
+    field, origin, res = _linear_field()
+    grid = EsdfGrid(field, origin, res)
+    centre = torch.tensor([[origin[0] + 2 * res, origin[1] + 3 * res, origin[2] + 1 * res]])
+    assert float(grid.lookup(centre)) == pytest.approx(float(field[2, 3, 1]), abs=1e-5)
+    inner = torch.tensor([[2.13, -1.27, 1.31]], dtype=torch.float64)
+    expected = 0.3 * 2.13 - 0.7 * -1.27 + 1.1 * 1.31
+    assert float(grid.lookup(inner)) == pytest.approx(expected, abs=1e-5)
+
+
+def test_lookup_gradient_matches_finite_differences() -> None:
+    rng = np.random.default_rng(1)
+    field = rng.normal(size=(7, 6, 5)).astype(np.float32)
+    grid = EsdfGrid(field, (0.0, 0.0, 0.0), 0.25)
+    p = torch.tensor(
+        [[0.61, 0.37, 0.52], [1.02, 0.88, 0.33]], dtype=torch.float64, requires_grad=True
+    )
+    grid.lookup(p).sum().backward()
+    h = 1e-5
+    for i in range(2):
+        for a in range(3):
+            step = torch.zeros_like(p)
+            step[i, a] = h
+            fd = (grid.lookup(p.detach() + step)[i] - grid.lookup(p.detach() - step)[i]) / (2 * h)
+            assert float(p.grad[i, a]) == pytest.approx(float(fd), rel=1e-4, abs=1e-6)
+
+
+def test_outside_map_is_free_and_flat() -> None:
+    field = np.full((4, 4, 4), -0.2, dtype=np.float32)
+    field[0, 0, 0] = 1.5
+    grid = EsdfGrid(field, (0.0, 0.0, 0.0), 0.5)
+    far = torch.tensor([[10.0, 10.0, 10.0]], requires_grad=True)
+    value = grid.lookup(far)
+    value.sum().backward()
+    assert float(value) == pytest.approx(1.5)
+    assert torch.all(far.grad == 0)
+    assert grid.outside_fraction(far) == 1.0
+
+
+def test_nan_is_refused_or_made_occupied() -> None:
+    field = np.ones((3, 3, 3), dtype=np.float32)
+    field[1, 1, 1] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        EsdfGrid(field, (0, 0, 0), 0.1)
+    clean, n_bad = sanitize_layer(field, 0.1)
+    assert n_bad == 1 and clean[1, 1, 1] == pytest.approx(-0.1)
+
+
+def test_ego_frame_round_trip_and_costs() -> None:
+    frame = EgoFrame((1.0, 2.0, 1.5), math.pi / 2)
+    p = torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64)
+    world = frame.to_world(p)
+    assert torch.allclose(world, torch.tensor([[1.0, 3.0, 1.5]], dtype=torch.float64))
+    assert torch.allclose(frame.to_ego(world), p)
+    # A wall at world y >= 4: distance = 4 - y.
+    shape = (10, 12, 4)
+    ys = np.arange(shape[1]) * 0.5
+    hard = np.broadcast_to((4.0 - ys)[None, :, None], shape).astype(np.float32)
+    grid = EsdfGrid(hard, (0.0, 0.0, 0.0), 0.5)
+    cfg = CostConfig()
+    # Two candidates straight ahead (world +y): one stops short of the wall, one enters it.
+    short = torch.stack([torch.tensor([0.1 * i, 0.0, 0.0]) for i in range(10)])
+    deep = torch.stack([torch.tensor([0.3 * i, 0.0, 0.0]) for i in range(10)])
+    terms = trajectory_costs(
+        torch.stack([short, deep]), torch.tensor([0.9, 0.0, 0.0]), frame, cfg, hard=grid
+    )
+    assert float(terms.obs[0]) == 0.0
+    assert float(terms.obs[1]) > 0.0
+    assert float(terms.goal[0]) == pytest.approx(0.0, abs=1e-6)
+    assert torch.allclose(terms.total, cfg.w_obs * terms.obs + cfg.w_goal * terms.goal)
+    with pytest.raises(ValueError, match="perc_epsilon_m"):
+        CostConfig(obs_epsilon_m=1.0, perc_epsilon_m=0.5)
