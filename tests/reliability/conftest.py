@@ -35,3 +35,85 @@ def synthetic_sample(rng: np.random.Generator, h: int = 72, w: int = 108) -> dic
     material[y0:y1, x0:x1] = 1
     teacher[y0:y1, x0:x1] = 0.0
     return {"rgb": rgb, "depth_stereo": depth, "teacher": teacher, "material": material}
+
+
+def _tiny_clip_tokenizer():
+    """A character-level CLIP tokenizer (a-z, no merges): real tokenizer code, tiny vocabulary."""
+    from transformers import CLIPTokenizer
+
+    vocab: dict[str, int] = {}
+    for c in "abcdefghijklmnopqrstuvwxyz":
+        vocab[c] = len(vocab)
+        vocab[c + "</w>"] = len(vocab)
+    vocab["<|startoftext|>"] = len(vocab)
+    vocab["<|endoftext|>"] = len(vocab)
+    return CLIPTokenizer(vocab=vocab, merges=[])
+
+
+@pytest.fixture
+def tiny_clipseg_dir(tmp_path):
+    """A random 2-layer CLIPSeg with its processor, saved as a local checkpoint directory."""
+    import torch
+    from transformers import (
+        CLIPSegConfig,
+        CLIPSegForImageSegmentation,
+        CLIPSegProcessor,
+        ViTImageProcessor,
+    )
+
+    torch.manual_seed(0)
+    tokenizer = _tiny_clip_tokenizer()
+    bos, eos = tokenizer.bos_token_id, tokenizer.eos_token_id
+    config = CLIPSegConfig(
+        text_config={
+            "vocab_size": len(tokenizer),
+            "hidden_size": 16,
+            "intermediate_size": 32,
+            "num_hidden_layers": 2,
+            "num_attention_heads": 2,
+            "max_position_embeddings": 64,
+            "bos_token_id": bos,
+            "eos_token_id": eos,
+            "pad_token_id": eos,
+        },
+        vision_config={
+            "hidden_size": 16,
+            "intermediate_size": 32,
+            "num_hidden_layers": 3,
+            "num_attention_heads": 2,
+            "image_size": 32,
+            "patch_size": 8,
+        },
+        projection_dim=16,
+        extract_layers=(1, 2),
+        reduce_dim=8,
+        decoder_num_attention_heads=2,
+        decoder_intermediate_size=16,
+    )
+    directory = tmp_path / "clipseg"
+    CLIPSegForImageSegmentation(config).save_pretrained(directory)
+    processor = CLIPSegProcessor(
+        image_processor=ViTImageProcessor(size={"height": 32, "width": 32}), tokenizer=tokenizer
+    )
+    processor.save_pretrained(directory)
+    return directory
+
+
+@pytest.fixture
+def tiny_dinov2_dir(tmp_path):
+    """A random 4-layer DINOv2 (patch 8, width 24) saved as a local checkpoint directory."""
+    import torch
+    from transformers import Dinov2Config, Dinov2Model
+
+    torch.manual_seed(0)
+    config = Dinov2Config(
+        hidden_size=24,
+        num_hidden_layers=4,
+        num_attention_heads=2,
+        intermediate_size=48,
+        patch_size=8,
+        image_size=64,
+    )
+    directory = tmp_path / "dinov2"
+    Dinov2Model(config).save_pretrained(directory)
+    return directory
