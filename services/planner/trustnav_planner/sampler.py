@@ -1,0 +1,272 @@
+"""Guided DDIM sampling of K candidate trajectories, exactly as the paper's Guidance section, with an
+optional warm start from the previous plan for fast replanning.
+
+Ego-path: project x_t to x0_hat, step x0_hat against the metric cost gradient (scaled by the
+anisotropy A), derive eps_hat DDIM-style and take the reverse step with it. Delta-path: positions
+by cumulative sum, the position gradient mapped back through the cumsum's transpose and applied to
+the denoised state x_{t-1}.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import torch
+from diffusers import DDIMScheduler, DDPMScheduler
+
+from trustnav_planner.costs import CostConfig, CostTerms, EgoFrame, EsdfGrid, trajectory_costs
+from trustnav_planner.model import ConditionalUnet1D, ObservationContext
+from trustnav_planner.representation import Normalizer, positions_grad_to_state_grad
+
+logger = logging.getLogger(__name__)
+
+BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
+
+
+@dataclass
+class NoiseScheduleConfig:
+    """The DDPM forward process shared by training and sampling (stored in the checkpoint)."""
+
+    num_train_timesteps: int = 100
+    beta_schedule: str = "squaredcos_cap_v2"
+
+    def __post_init__(self) -> None:
+        if self.num_train_timesteps < 2:
+            raise ValueError(f"num_train_timesteps must be >= 2, got {self.num_train_timesteps}")
+        if self.beta_schedule not in BETA_SCHEDULES:
+            raise ValueError(
+                f"beta_schedule must be one of {BETA_SCHEDULES}, got {self.beta_schedule!r}"
+            )
+
+    def ddpm(self) -> DDPMScheduler:
+        # clip_sample off: guidance may legitimately push x0 outside the training range.
+        return DDPMScheduler(
+            num_train_timesteps=self.num_train_timesteps,
+            beta_schedule=self.beta_schedule,
+            clip_sample=False,
+            prediction_type="epsilon",
+        )
+
+    def ddim(self) -> DDIMScheduler:
+        # "trailing" spacing starts few-step sampling at t = T-1 (pure noise), not at T - T/steps.
+        return DDIMScheduler(
+            num_train_timesteps=self.num_train_timesteps,
+            beta_schedule=self.beta_schedule,
+            clip_sample=False,
+            prediction_type="epsilon",
+            timestep_spacing="trailing",
+            set_alpha_to_one=True,
+        )
+
+
+@dataclass
+class SamplerConfig:
+    """How candidates are drawn and steered."""
+
+    num_candidates: int = 16  # K
+    steps: int = 10  # DDIM steps of a plan from noise (the "default" setting)
+    fast_steps: int = 4  # DDIM steps of a fast plan
+    warm_start_strength: float = 0.5  # share of the noise schedule a warm start is re-noised to
+    eta: float = 0.0  # DDIM stochasticity (1.0 ~ the paper's DDPM reverse step)
+    guidance: bool = True
+    guidance_scale: float = 0.3  # s
+    anisotropy: tuple[float, float, float] = (1.0, 1.0, 0.5)  # A = [a_x, a_y, a_z]
+    max_guidance_step_m: float = 0.3  # per-waypoint cap of one guidance step [m], keeps s stable
+    costs: CostConfig = field(default_factory=CostConfig)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.costs, dict):
+            self.costs = CostConfig(**self.costs)
+        self.anisotropy = tuple(float(a) for a in self.anisotropy)
+        if self.num_candidates < 1:
+            raise ValueError(f"num_candidates must be >= 1, got {self.num_candidates}")
+        if self.steps < 1 or self.fast_steps < 1:
+            raise ValueError(
+                f"steps and fast_steps must be >= 1, got {self.steps}, {self.fast_steps}"
+            )
+        if not 0.0 < self.warm_start_strength <= 1.0:
+            raise ValueError(
+                f"warm_start_strength must be in (0, 1], got {self.warm_start_strength}"
+            )
+        if not 0.0 <= self.eta <= 1.0:
+            raise ValueError(f"eta must be in [0, 1], got {self.eta}")
+        if not (math.isfinite(self.guidance_scale) and self.guidance_scale >= 0):
+            raise ValueError(f"guidance_scale must be finite and >= 0, got {self.guidance_scale}")
+        if len(self.anisotropy) != 3 or any(not math.isfinite(a) or a < 0 for a in self.anisotropy):
+            raise ValueError(f"anisotropy must be three finite values >= 0, got {self.anisotropy}")
+        if not self.max_guidance_step_m > 0:
+            raise ValueError(f"max_guidance_step_m must be > 0, got {self.max_guidance_step_m}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Conditioning:
+    """One observation, shared by all K candidates. v0, goal: (3,) ego frame [m/s], [m];
+    image_tokens (N_I, C_I), reliability_tokens (N_S, C_S) or None when the model does not use them."""
+
+    v0: torch.Tensor
+    goal: torch.Tensor
+    image_tokens: torch.Tensor | None = None
+    reliability_tokens: torch.Tensor | None = None
+
+
+@dataclass
+class CostInputs:
+    """What the costs need: the vehicle's ego frame in the world and the ESDF layers (None: absent)."""
+
+    frame: EgoFrame
+    hard: EsdfGrid | None = None
+    soft: EsdfGrid | None = None
+
+
+@dataclass
+class SampleResult:
+    """candidates (K, H, 3) ego-frame waypoints [m]; costs per candidate; best = argmin total."""
+
+    candidates: torch.Tensor
+    costs: CostTerms
+    best: int
+    steps: int
+    warm_started: bool
+    timesteps: list[int]
+    elapsed_ms: float
+
+
+class GuidedSampler:
+    """Draws K candidates from the denoiser, steered by the costs, and scores them.
+
+    Holds its own DDIM scheduler (stateful in diffusers), so use one sampler per thread."""
+
+    def __init__(
+        self,
+        model: ConditionalUnet1D,
+        normalizer: Normalizer,
+        schedule: NoiseScheduleConfig,
+        config: SamplerConfig,
+    ) -> None:
+        self.model = model.eval()
+        self.denoise = (
+            model  # callable (x, t, v0, goal, context) -> eps; swappable for a compiled one
+        )
+        self.normalizer = normalizer
+        self.config = config
+        self.scheduler = schedule.ddim()
+        self.num_train_timesteps = schedule.num_train_timesteps
+        self._alphas_cumprod = self.scheduler.alphas_cumprod.to(torch.float32)
+        # metric step [m] -> normalised step, per channel
+        self._to_normalized = torch.tensor(normalizer.scale, dtype=torch.float32)
+        self._anisotropy = torch.tensor(config.anisotropy, dtype=torch.float32)
+
+    def timesteps(self, fast: bool, warm: bool) -> list[int]:
+        """The DDIM timesteps of a plan. A warm start keeps the last ``fast_steps`` of a schedule
+        stretched by 1/strength, i.e. it starts from an intermediate noise level (like img2img)."""
+        cfg = self.config
+        steps = cfg.fast_steps if fast else cfg.steps
+        if warm:
+            total = min(
+                self.num_train_timesteps, max(steps, round(steps / cfg.warm_start_strength))
+            )
+            self.scheduler.set_timesteps(total)
+            return [int(t) for t in self.scheduler.timesteps[-steps:]]
+        self.scheduler.set_timesteps(min(steps, self.num_train_timesteps))
+        return [int(t) for t in self.scheduler.timesteps]
+
+    @torch.no_grad()
+    def sample(
+        self,
+        cond: Conditioning,
+        cost_inputs: CostInputs,
+        fast: bool = False,
+        warm_start: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> SampleResult:
+        """warm_start: (H, 3) ego-frame waypoints [m] of the previous plan, already shifted to now."""
+        start = time.perf_counter()
+        cfg = self.config
+        h = self.model.config.horizon
+        k = cfg.num_candidates
+        goal = cond.goal.to(torch.float32)
+        v0 = cond.v0.to(torch.float32)
+        context = self.model.encode_context(
+            None if cond.image_tokens is None else cond.image_tokens.to(torch.float32)[None],
+            None
+            if cond.reliability_tokens is None
+            else cond.reliability_tokens.to(torch.float32)[None],
+        )
+        timesteps = self.timesteps(fast, warm_start is not None)
+        noise = torch.randn((k, h, 3), generator=generator)
+        if warm_start is not None:
+            if tuple(warm_start.shape) != (h, 3):
+                raise ValueError(
+                    f"warm_start must be ({h}, 3) ego waypoints, got {tuple(warm_start.shape)}"
+                )
+            x0_prev = self.normalizer.encode(warm_start.to(torch.float32))[None].expand(k, -1, -1)
+            x = self.scheduler.add_noise(x0_prev, noise, torch.tensor([timesteps[0]]))
+        else:
+            x = noise
+        v0_b, goal_b = v0[None], goal[None]
+        for t in timesteps:
+            x = self._step(x, t, v0_b, goal_b, context, goal, cost_inputs, generator)
+        positions = self.normalizer.decode(x)
+        terms = trajectory_costs(
+            positions, goal, cost_inputs.frame, cfg.costs, cost_inputs.hard, cost_inputs.soft
+        )
+        best = int(torch.argmin(terms.total))
+        return SampleResult(
+            candidates=positions,
+            costs=terms,
+            best=best,
+            steps=len(timesteps),
+            warm_started=warm_start is not None,
+            timesteps=timesteps,
+            elapsed_ms=(time.perf_counter() - start) * 1e3,
+        )
+
+    def _step(
+        self,
+        x: torch.Tensor,
+        t: int,
+        v0: torch.Tensor,
+        goal_b: torch.Tensor,
+        context: ObservationContext,
+        goal: torch.Tensor,
+        cost_inputs: CostInputs,
+        generator: torch.Generator | None,
+    ) -> torch.Tensor:
+        cfg = self.config
+        t_tensor = torch.tensor([t], dtype=torch.long)
+        eps = self.denoise(x, t_tensor, v0, goal_b, context)
+        if not cfg.guidance or cfg.guidance_scale == 0:
+            return self.scheduler.step(eps, t, x, eta=cfg.eta, generator=generator).prev_sample
+        abar = self._alphas_cumprod[t]
+        x0_hat = (x - (1 - abar).sqrt() * eps) / abar.sqrt()
+        step_norm = self._guidance_step(x0_hat, goal, cost_inputs)
+        if self.normalizer.representation == "ego":
+            x0_star = x0_hat - step_norm
+            eps_hat = (x - abar.sqrt() * x0_star) / (1 - abar).sqrt()
+            return self.scheduler.step(eps_hat, t, x, eta=cfg.eta, generator=generator).prev_sample
+        prev = self.scheduler.step(eps, t, x, eta=cfg.eta, generator=generator).prev_sample
+        return prev - step_norm
+
+    def _guidance_step(
+        self, x0_hat: torch.Tensor, goal: torch.Tensor, cost_inputs: CostInputs
+    ) -> torch.Tensor:
+        """The normalised-state displacement s * A * dC/d(state) evaluated at the clean estimate
+        x0_hat (K, H, 3), with the metric step capped per waypoint at max_guidance_step_m."""
+        cfg = self.config
+        with torch.enable_grad():
+            positions = self.normalizer.decode(x0_hat).detach().requires_grad_(True)
+            terms = trajectory_costs(
+                positions, goal, cost_inputs.frame, cfg.costs, cost_inputs.hard, cost_inputs.soft
+            )
+            (grad,) = torch.autograd.grad(terms.total.sum(), positions)
+        grad = positions_grad_to_state_grad(grad, self.normalizer.representation)
+        step_m = cfg.guidance_scale * self._anisotropy * grad
+        norm = step_m.norm(dim=-1, keepdim=True)
+        step_m = step_m * torch.clamp(cfg.max_guidance_step_m / norm.clamp_min(1e-12), max=1.0)
+        return step_m * self._to_normalized

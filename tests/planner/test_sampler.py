@@ -1,0 +1,119 @@
+"""Guided sampling: guidance lowers the obstacle cost, warm start, candidate scoring."""
+
+import numpy as np
+import pytest
+import torch
+
+from trustnav_planner.costs import CostConfig, EgoFrame, EsdfGrid
+from trustnav_planner.model import ConditionalUnet1D, DenoiserConfig
+from trustnav_planner.representation import Normalizer
+from trustnav_planner.sampler import (
+    Conditioning,
+    CostInputs,
+    GuidedSampler,
+    NoiseScheduleConfig,
+    SamplerConfig,
+)
+
+H = 16
+
+
+def _straight_line(h: int = H, length: float = 4.0) -> torch.Tensor:
+    """The prior the oracle denoiser believes in: straight ahead along ego x, 0 -> length m."""
+    s = torch.linspace(0.0, length, h)
+    return torch.stack([s, torch.zeros(h), torch.zeros(h)], dim=-1)
+
+
+class OracleDenoiser:
+    """Predicts the noise that makes x0_hat the straight line: a stand-in for a trained model that
+    learned to fly straight, so the test isolates what guidance does."""
+
+    def __init__(self, normalizer: Normalizer, schedule: NoiseScheduleConfig) -> None:
+        self.x0 = normalizer.encode(_straight_line())
+        self.abar = schedule.ddim().alphas_cumprod
+
+    def __call__(self, x, t, v0, goal, context):
+        abar = self.abar[int(t[0])]
+        return (x - abar.sqrt() * self.x0) / (1 - abar).sqrt()
+
+
+def _wall_grid() -> EsdfGrid:
+    """A wall 0.4 m thick across world x in [1.8, 2.2] m, spanning y and z: distance = |x - 2| - 0.2."""
+    res = 0.1
+    shape = (60, 40, 20)
+    x = np.arange(shape[0]) * res - 1.0
+    dist = np.abs(x - 2.0) - 0.2
+    field = np.broadcast_to(dist[:, None, None], shape).astype(np.float32)
+    return EsdfGrid(field, (-1.0, -2.0, -1.0), res)
+
+
+def _sampler(representation: str, guidance: bool, **kw) -> GuidedSampler:
+    cfg = DenoiserConfig(
+        horizon=H,
+        down_dims=(8, 16),
+        n_groups=4,
+        time_embed_dim=8,
+        cond_embed_dim=8,
+        attention_heads=2,
+        use_image=False,
+        use_reliability=False,
+    )
+    model = ConditionalUnet1D(cfg)
+    lines = torch.stack([_straight_line(length=v) for v in (2.0, 6.0)]).numpy()
+    lines[0, :, 1:] = -1.0
+    lines[1, :, 1:] = 1.0
+    normalizer = Normalizer.fit(lines, representation)
+    schedule = NoiseScheduleConfig(num_train_timesteps=50)
+    sc = SamplerConfig(
+        num_candidates=6,
+        steps=8,
+        guidance=guidance,
+        guidance_scale=0.5,
+        costs=CostConfig(w_goal=0.0),
+        **kw,
+    )
+    sampler = GuidedSampler(model, normalizer, schedule, sc)
+    sampler.denoise = OracleDenoiser(normalizer, schedule)
+    return sampler
+
+
+@pytest.mark.parametrize("representation", ["ego", "delta"])
+def test_guidance_lowers_obstacle_cost_through_a_wall(representation: str) -> None:
+    cond = Conditioning(v0=torch.zeros(3), goal=torch.tensor([4.0, 0.0, 0.0]))
+    inputs = CostInputs(frame=EgoFrame((0.0, 0.0, 0.0), 0.0), hard=_wall_grid())
+    results = {}
+    for guidance in (False, True):
+        sampler = _sampler(representation, guidance)
+        results[guidance] = sampler.sample(cond, inputs, generator=torch.Generator().manual_seed(0))
+    plain, guided = results[False], results[True]
+    assert plain.candidates.shape == (6, H, 3)
+    assert float(plain.costs.obs.mean()) > 1.0  # the straight line goes through the wall
+    assert float(guided.costs.obs.mean()) < 0.6 * float(plain.costs.obs.mean())
+    assert guided.best == int(torch.argmin(guided.costs.total))
+
+
+def test_warm_start_uses_fewer_later_steps_and_stays_near_previous_plan() -> None:
+    sampler = _sampler("ego", guidance=False, warm_start_strength=0.5, fast_steps=3)
+    cold = sampler.timesteps(fast=False, warm=False)
+    warm = sampler.timesteps(fast=True, warm=True)
+    assert len(cold) == 8 and len(warm) == 3
+    assert cold[0] == 49 and warm[0] < 30  # warm start begins mid-schedule
+    cond = Conditioning(v0=torch.zeros(3), goal=torch.tensor([4.0, 0.0, 0.0]))
+    inputs = CostInputs(frame=EgoFrame((0.0, 0.0, 0.0), 0.0))
+    previous = _straight_line()
+    result = sampler.sample(
+        cond, inputs, fast=True, warm_start=previous, generator=torch.Generator().manual_seed(1)
+    )
+    assert result.warm_started and result.steps == 3
+    assert torch.allclose(result.candidates, previous.expand(6, -1, -1), atol=1e-3)
+    with pytest.raises(ValueError, match="warm_start"):
+        sampler.sample(cond, inputs, warm_start=torch.zeros(5, 3))
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError, match="warm_start_strength"):
+        SamplerConfig(warm_start_strength=0.0)
+    with pytest.raises(ValueError, match="anisotropy"):
+        SamplerConfig(anisotropy=(1.0, -1.0, 1.0))
+    with pytest.raises(ValueError, match="beta_schedule"):
+        NoiseScheduleConfig(beta_schedule="cosine")
