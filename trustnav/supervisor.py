@@ -5,6 +5,7 @@ child (SIGTERM, then SIGKILL after a grace period) so no orphan is left. Childre
 PR_SET_PDEATHSIG, so they die with a supervisor that was killed outright.
 """
 
+import contextlib
 import ctypes
 import logging
 import os
@@ -27,10 +28,8 @@ _PR_SET_PDEATHSIG = 1
 
 def _die_with_parent() -> None:
     """Runs in the child between fork and exec (Linux): SIGTERM when the supervisor dies."""
-    try:
+    with contextlib.suppress(OSError):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:
-        pass
 
 
 class ServiceEntry(BaseModel):
@@ -230,7 +229,5 @@ class Supervisor:
 
 
 def _signal_group(process: subprocess.Popen, signum: int) -> None:
-    try:
+    with contextlib.suppress(ProcessLookupError):
         os.killpg(process.pid, signum)
-    except ProcessLookupError:
-        pass
