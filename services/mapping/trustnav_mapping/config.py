@@ -1,0 +1,135 @@
+"""Validated settings of the mapping core: grids, sensor range, reliability stages, log-odds, ESDF.
+
+One frozen model so a map, its bench and its evaluation run from the same numbers, loadable from
+JSON/TOML and rejecting bad values with the name of the field that is wrong.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from trustnav_schemas.concepts import TAU_HARD, TAU_SOFT
+
+Extent = tuple[float, float, float]
+
+
+class MappingConfig(BaseModel):
+    """Everything the mapping core needs. Lengths in metres, times in seconds."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    # --- grids -----------------------------------------------------------------------------
+    resolution_m: float = Field(0.1, gt=0.0, le=1.0, description="voxel edge of every grid [m]")
+    local_extent_m: Extent = Field(
+        (8.0, 8.0, 3.0), description="ESDF grid that follows the vehicle, x/y/z [m]"
+    )
+    world_extent_m: Extent = Field(
+        (16.0, 16.0, 6.0),
+        description="fused world grid that keeps what left the view; recentred on the vehicle "
+        "when the local grid would leave it, x/y/z [m]",
+    )
+
+    # --- sensor ----------------------------------------------------------------------------
+    near_m: float = Field(0.3, gt=0.0, description="depth closer than this is ignored [m]")
+    far_m: float = Field(
+        5.0, gt=0.0, description="depth beyond this is not a hit; rays carve up to it [m]"
+    )
+    pixel_stride: int = Field(
+        0,
+        ge=0,
+        description="use every n-th pixel in u and v; 0 = automatic, the widest stride whose ray "
+        "spacing at far_m stays within one voxel",
+    )
+
+    # --- reliability stages (paper: tau_h = 0.3, tau_s = 0.6) ------------------------------
+    tau_hard: float = Field(
+        TAU_HARD, ge=0.0, le=1.0, description="M <= tau_hard: virtual hard obstacle"
+    )
+    tau_soft: float = Field(
+        TAU_SOFT, ge=0.0, le=1.0, description="tau_hard < M <= tau_soft: soft layer"
+    )
+    virtual_step_m: float = Field(
+        0.0, ge=0.0, description="spacing of virtual points along a ray; 0 = one voxel [m]"
+    )
+
+    # --- log-odds occupancy ----------------------------------------------------------------
+    log_odds_hit: float = Field(0.85, gt=0.0, description="added to a voxel holding a hit")
+    log_odds_miss: float = Field(
+        0.4, gt=0.0, description="subtracted from a voxel a reliable ray crosses"
+    )
+    log_odds_min: float = Field(-2.0, lt=0.0, description="clamp: how free a voxel can get")
+    log_odds_max: float = Field(3.5, gt=0.0, description="clamp: how occupied a voxel can get")
+    occupied_above: float = Field(0.0, description="log-odds above this count as an obstacle")
+    weight_depth: float = Field(1.0, gt=0.0, description="hit weight of a measured depth point")
+    weight_virtual: float = Field(1.0, gt=0.0, description="hit weight of a virtual hard point")
+    weight_soft: float = Field(1.0, gt=0.0, description="hit weight of a soft-layer point")
+    surface_margin_m: float = Field(
+        0.15, ge=0.0, description="free-space carving stops this short of the measured depth [m]"
+    )
+    decay_s: float = Field(
+        30.0, gt=0.0, description="voxels not observed for this long are forgotten (inf: never) [s]"
+    )
+
+    # --- ESDF ------------------------------------------------------------------------------
+    truncation_m: float = Field(
+        2.0, gt=0.0, description="signed distances are clipped to +-this [m]"
+    )
+    edt_threads: int = Field(1, ge=1, le=64, description="threads of the distance transform")
+
+    @model_validator(mode="after")
+    def _check(self) -> MappingConfig:
+        res = self.resolution_m
+        for name in ("local_extent_m", "world_extent_m"):
+            ext = getattr(self, name)
+            if any(not math.isfinite(e) or e < 2 * res for e in ext):
+                raise ValueError(f"{name} must be three finite lengths >= 2 voxels, got {ext}")
+        if any(w < loc for w, loc in zip(self.world_extent_m, self.local_extent_m, strict=True)):
+            raise ValueError(
+                f"world_extent_m {self.world_extent_m} must contain local_extent_m {self.local_extent_m}"
+            )
+        if not self.near_m < self.far_m:
+            raise ValueError(f"near_m ({self.near_m}) must be below far_m ({self.far_m})")
+        if not self.tau_hard < self.tau_soft:
+            raise ValueError(f"tau_hard ({self.tau_hard}) must be below tau_soft ({self.tau_soft})")
+        if self.virtual_step_m > res + 1e-9:
+            raise ValueError(
+                f"virtual_step_m ({self.virtual_step_m}) must not exceed the voxel ({res}): "
+                "virtual rays would leave holes an ESDF cannot see"
+            )
+        if not self.log_odds_min < self.occupied_above < self.log_odds_max:
+            raise ValueError(
+                f"occupied_above ({self.occupied_above}) must lie inside "
+                f"[log_odds_min, log_odds_max] = [{self.log_odds_min}, {self.log_odds_max}]"
+            )
+        return self
+
+    @property
+    def local_shape(self) -> tuple[int, int, int]:
+        """(nx, ny, nz) voxels of the ESDF grid."""
+        return _shape(self.local_extent_m, self.resolution_m)
+
+    @property
+    def world_shape(self) -> tuple[int, int, int]:
+        """(nx, ny, nz) voxels of the fused world grid."""
+        return _shape(self.world_extent_m, self.resolution_m)
+
+    def virtual_depths(self) -> np.ndarray:
+        """float32 (D,) depths [m] along a ray where virtual points go: near_m .. far_m inclusive,
+        evenly spaced no wider than virtual_step_m (or one voxel)."""
+        step = self.virtual_step_m or self.resolution_m
+        count = math.ceil((self.far_m - self.near_m) / step - 1e-9) + 1
+        return np.linspace(self.near_m, self.far_m, count, dtype=np.float32)
+
+    def stride_for(self, fx: float, fy: float) -> int:
+        """Pixel stride for a camera: the configured one, or the widest whose neighbouring rays
+        are at most one voxel apart at far_m (more would leave holes; fewer only repeats work)."""
+        if self.pixel_stride:
+            return self.pixel_stride
+        return max(1, math.floor(self.resolution_m * min(fx, fy) / self.far_m))
+
+
+def _shape(extent: Extent, res: float) -> tuple[int, int, int]:
+    return tuple(max(2, round(e / res)) for e in extent)  # type: ignore[return-value]

@@ -1,0 +1,92 @@
+"""The mapping core: depth (+ reliability) frames in, the local two-layer ESDF out.
+
+Pure arrays, no bus: the service, the bench and the evaluation all drive this one class.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from trustnav_mapping.config import MappingConfig
+from trustnav_mapping.esdf import LocalEsdf, signed_distance
+from trustnav_mapping.fusion import FusedMap
+from trustnav_mapping.observation import Observation, observe
+from trustnav_mapping.projection import Intrinsics
+
+
+class MappingCore:
+    """Fuses frames into a world map and cuts the vehicle-centred local ESDF out of it."""
+
+    def __init__(self, config: MappingConfig | None = None) -> None:
+        self.config = config or MappingConfig()
+        self.map = FusedMap(self.config)
+        self.local_size = np.array(self.config.local_shape, dtype=np.int64)
+        self._epoch_ns: int | None = None
+        self.used_reliability = False
+
+    def reset(self) -> None:
+        """Forget the map (e.g. after the pose estimate relocalised)."""
+        self.map.reset()
+        self._epoch_ns = None
+
+    def local_lo(self, center: np.ndarray) -> np.ndarray:
+        """World voxel index of the local grid's first voxel, the grid centred on ``center`` [m]."""
+        c = np.floor(np.asarray(center, dtype=np.float64) / self.config.resolution_m)
+        return c.astype(np.int64) - self.local_size // 2
+
+    def integrate(
+        self,
+        depth: np.ndarray,
+        intrinsics: Intrinsics,
+        T_world_camera: np.ndarray,
+        reliability: np.ndarray | None = None,
+        stamp_ns: int = 0,
+        center: np.ndarray | None = None,
+        clear_free_space: bool = True,
+    ) -> Observation:
+        """Fold one frame into the world map (see observation.observe for the arguments).
+
+        center: where the local grid should sit [m, world] (the vehicle); None = the camera.
+        Raises ValueError on bad input, leaving the map untouched."""
+        obs = observe(self.config, depth, intrinsics, T_world_camera, reliability, clear_free_space)
+        if self._epoch_ns is None:
+            self._epoch_ns = int(stamp_ns)
+        center = obs.camera_position if center is None else np.asarray(center, dtype=np.float64)
+        # The world grid must cover the local grid and, ideally, what the camera sees from here.
+        self.map.ensure_contains(self.local_lo(center), self.local_size)
+        self.map.integrate(obs, (int(stamp_ns) - self._epoch_ns) * 1e-9)
+        self.used_reliability = reliability is not None
+        return obs
+
+    def local_esdf(self, center: np.ndarray, stamp_ns: int = 0) -> LocalEsdf:
+        """The hard and soft signed distance fields of the local grid centred on ``center`` [m]."""
+        c = self.config
+        lo = self.local_lo(center)
+        self.map.ensure_contains(lo, self.local_size)
+        hard_occ, soft_occ, observed = self.map.window(lo, self.local_size)
+        return LocalEsdf(
+            hard=signed_distance(hard_occ, c.resolution_m, c.truncation_m, c.edt_threads),
+            soft=signed_distance(soft_occ, c.resolution_m, c.truncation_m, c.edt_threads),
+            observed=observed,
+            origin=(lo + 0.5) * c.resolution_m,
+            resolution_m=c.resolution_m,
+            truncation_m=c.truncation_m,
+            stamp_ns=int(stamp_ns),
+            used_reliability=self.used_reliability,
+        )
+
+    def update(
+        self,
+        depth: np.ndarray,
+        intrinsics: Intrinsics,
+        T_world_camera: np.ndarray,
+        reliability: np.ndarray | None = None,
+        stamp_ns: int = 0,
+        center: np.ndarray | None = None,
+        clear_free_space: bool = True,
+    ) -> LocalEsdf:
+        """integrate() then local_esdf(): one full update, returning the fresh local ESDF."""
+        obs = self.integrate(
+            depth, intrinsics, T_world_camera, reliability, stamp_ns, center, clear_free_space
+        )
+        return self.local_esdf(obs.camera_position if center is None else center, stamp_ns)
