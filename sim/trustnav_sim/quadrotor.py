@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,7 +19,6 @@ import numpy as np
 logger = logging.getLogger(__name__)
 
 GRAVITY = 9.80665  # [m/s^2]
-_UP = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True)
@@ -198,51 +198,22 @@ class TrackingController:
 
     def command(self, state: QuadrotorState, target: TrackingTarget, dt: float) -> ThrustCommand:
         """Thrust [N] and yaw [rad] for ``target`` given ``state``; dt [s] integrates yaw_rate."""
-        p = self.params
-        velocity_ref = np.zeros(3) if target.velocity is None else target.velocity.copy()
-        if target.position is not None:
-            velocity_ref += p.position_gain * (target.position - state.position)
-        velocity_ref = _limit_velocity(velocity_ref, p.max_speed_mps, p.max_climb_mps)
-        accel = p.velocity_gain * (velocity_ref - state.velocity)
-        if target.acceleration is not None:
-            accel += target.acceleration
-        # Cancel gravity and drag, so the loops see a double integrator.
-        thrust = p.mass_kg * (accel + GRAVITY * _UP) - p.drag_force(state.velocity)
-        return ThrustCommand(limit_thrust(thrust, p), self._yaw_command(state, target, dt))
-
-    def _yaw_command(self, state: QuadrotorState, target: TrackingTarget, dt: float) -> float:
-        if target.yaw is not None:
-            return float(target.yaw)
-        if target.yaw_rate is not None:
-            rate = float(
-                np.clip(
-                    target.yaw_rate, -self.params.max_yaw_rate_rps, self.params.max_yaw_rate_rps
-                )
-            )
-            return state.yaw + rate * dt
-        return state.yaw
+        thrust = _thrust_command(self.params, tuple(state.position), tuple(state.velocity), target)
+        return ThrustCommand(np.array(thrust), _yaw_command(self.params, state.yaw, target, dt))
 
 
 def limit_thrust(thrust: np.ndarray, params: QuadrotorParams) -> np.ndarray:
     """Clip a world thrust vector [N] (3,) to [0, max thrust] with tilt <= max_tilt_rad, keeping the
     vertical component first and shortening the horizontal one."""
-    vertical = float(np.clip(thrust[2], 0.0, params.max_thrust_n))
-    horizontal = np.asarray(thrust[:2], dtype=float)
-    h_norm = float(np.linalg.norm(horizontal))
-    h_max = min(
-        vertical * math.tan(params.max_tilt_rad),
-        math.sqrt(max(params.max_thrust_n**2 - vertical**2, 0.0)),
-    )
-    if h_norm > h_max:
-        horizontal = horizontal * (h_max / h_norm)
-    return np.array([horizontal[0], horizontal[1], vertical])
+    return np.array(_limit_thrust(float(thrust[0]), float(thrust[1]), float(thrust[2]), params))
 
 
 class Quadrotor:
     """The vehicle: integrates gravity, thrust, drag, attitude lag and floor contact at a fixed rate.
 
     ``step(dt, target)`` advances by dt [s] in equal substeps of at most 1 / physics_rate_hz;
-    ``target=None`` means motors idle (disarmed: no thrust).
+    ``target=None`` means motors idle (disarmed: no thrust). The integration runs on Python floats
+    (3-vectors through numpy cost more than the arithmetic), the state is exposed as arrays.
     """
 
     def __init__(
@@ -250,20 +221,33 @@ class Quadrotor:
     ) -> None:
         self.params = params or QuadrotorParams()
         self.controller = TrackingController(self.params)
-        self._state = (state or QuadrotorState()).copy()
-        if self._state.position[2] <= self.params.floor_z_m:
-            self._state.position[2] = self.params.floor_z_m
-            self._state.on_ground = True
-        self._thrust_magnitude = 0.0 if self._state.on_ground else self.params.mass_kg * GRAVITY
+        self.reset(state or QuadrotorState())
+
+    def reset(self, state: QuadrotorState) -> None:
+        """Place the vehicle in ``state`` (e.g. a sampled start with velocity v0)."""
+        p = self.params
+        self._position = [float(x) for x in state.position]
+        self._velocity = [float(x) for x in state.velocity]
+        self._roll, self._pitch, self._yaw = state.roll_pitch_yaw
+        self._rates = tuple(float(x) for x in state.angular_velocity)
+        self._time = float(state.time_s)
+        self._on_ground = bool(state.on_ground)
+        if self._position[2] <= p.floor_z_m:
+            self._position[2] = p.floor_z_m
+            self._on_ground = True
+        self._thrust = 0.0 if self._on_ground else p.mass_kg * GRAVITY
 
     @property
     def state(self) -> QuadrotorState:
         """A copy of the current state."""
-        return self._state.copy()
-
-    def reset(self, state: QuadrotorState) -> None:
-        """Place the vehicle in ``state`` (e.g. a sampled start with velocity v0)."""
-        self.__init__(self.params, state)
+        return QuadrotorState(
+            position=np.array(self._position),
+            velocity=np.array(self._velocity),
+            orientation=roll_pitch_yaw_to_quaternion(self._roll, self._pitch, self._yaw),
+            angular_velocity=np.array(self._rates),
+            on_ground=self._on_ground,
+            time_s=self._time,
+        )
 
     def step(self, dt: float, target: TrackingTarget | None) -> QuadrotorState:
         """Advance by dt [s] (> 0) tracking ``target`` (None: motors idle). Returns the new state."""
@@ -276,56 +260,122 @@ class Quadrotor:
         return self.state
 
     def _substep(self, dt: float, target: TrackingTarget | None) -> None:
-        p, s = self.params, self._state
-        rotation = s.rotation
+        p = self.params
+        roll, pitch, yaw = self._roll, self._pitch, self._yaw
+        current = _thrust_direction(roll, pitch, yaw)
         if target is None:
-            thrust_dir_cmd, thrust_cmd, yaw_cmd = rotation[:, 2], 0.0, s.yaw
+            direction_cmd, thrust_cmd, yaw_cmd = current, 0.0, yaw
         else:
-            cmd = self.controller.command(s, target, dt)
-            thrust_cmd = float(np.linalg.norm(cmd.thrust))
-            thrust_dir_cmd = cmd.thrust / thrust_cmd if thrust_cmd > 1e-9 else rotation[:, 2]
-            yaw_cmd = cmd.yaw
+            f = _thrust_command(p, self._position, self._velocity, target)
+            thrust_cmd = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+            direction_cmd = (
+                (f[0] / thrust_cmd, f[1] / thrust_cmd, f[2] / thrust_cmd)
+                if thrust_cmd > 1e-9
+                else current
+            )
+            yaw_cmd = _yaw_command(p, yaw, target, dt)
         # First-order lag on thrust direction, magnitude and yaw: a stand-in for the attitude loop.
         alpha = 1.0 - math.exp(-dt / p.attitude_time_constant_s)
-        thrust_dir = rotation[:, 2] + alpha * (thrust_dir_cmd - rotation[:, 2])
-        thrust_dir = _clip_tilt(thrust_dir / np.linalg.norm(thrust_dir), p.max_tilt_rad)
-        self._thrust_magnitude += alpha * (thrust_cmd - self._thrust_magnitude)
-        yaw = s.yaw
-        yaw_step = float(
-            np.clip(_wrap(yaw_cmd - yaw) * alpha, -p.max_yaw_rate_rps * dt, p.max_yaw_rate_rps * dt)
-        )
-        new_rotation = rotation_from_thrust_and_yaw(thrust_dir, yaw + yaw_step)
+        d = [c + alpha * (t - c) for c, t in zip(current, direction_cmd, strict=True)]
+        norm = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        direction = _clip_tilt((d[0] / norm, d[1] / norm, d[2] / norm), p.max_tilt_rad)
+        self._thrust += alpha * (thrust_cmd - self._thrust)
+        max_yaw_step = p.max_yaw_rate_rps * dt
+        new_yaw = _wrap(yaw + min(max(_wrap(yaw_cmd - yaw) * alpha, -max_yaw_step), max_yaw_step))
+        new_roll, new_pitch = _roll_pitch_for(direction, new_yaw)
 
-        force = (
-            self._thrust_magnitude * thrust_dir
-            + p.drag_force(s.velocity)
-            - p.mass_kg * GRAVITY * _UP
-        )
-        accel = force / p.mass_kg
+        v = self._velocity
+        drag = p.drag_linear + p.drag_quadratic * math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        accel = [(self._thrust * direction[k] - drag * v[k]) / p.mass_kg for k in range(3)]
+        accel[2] -= GRAVITY
         # Semi-implicit Euler: stable for the drag and gain ranges used here.
-        velocity = s.velocity + accel * dt
-        position = s.position + velocity * dt
+        velocity = [v[k] + accel[k] * dt for k in range(3)]
+        position = [self._position[k] + velocity[k] * dt for k in range(3)]
         on_ground = False
         if position[2] <= p.floor_z_m:
             position[2] = p.floor_z_m
             # Resting on the floor: friction stops the vehicle until thrust exceeds weight.
             if velocity[2] <= 0.0:
-                velocity = np.zeros(3)
+                velocity = [0.0, 0.0, 0.0]
                 on_ground = accel[2] <= 0.0
-        s.angular_velocity = _body_rate(rotation, new_rotation, dt)
-        s.position, s.velocity, s.on_ground = position, velocity, on_ground
-        s.orientation = matrix_to_quaternion(new_rotation)
-        s.time_s += dt
+        self._rates = _body_rates(
+            (new_roll, new_pitch),
+            ((new_roll - roll) / dt, (new_pitch - pitch) / dt, _wrap(new_yaw - yaw) / dt),
+        )
+        self._position, self._velocity, self._on_ground = position, velocity, on_ground
+        self._roll, self._pitch, self._yaw = new_roll, new_pitch, new_yaw
+        self._time += dt
 
 
-def rotation_from_thrust_and_yaw(thrust_dir: np.ndarray, yaw: float) -> np.ndarray:
-    """Body FLU -> world rotation whose z axis is ``thrust_dir`` (unit (3,)) and whose heading is yaw."""
-    b3 = np.asarray(thrust_dir, dtype=float)
-    heading = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    b2 = np.cross(b3, heading)
-    b2 /= np.linalg.norm(b2)
-    b1 = np.cross(b2, b3)
-    return np.column_stack([b1, b2, b3])
+def _thrust_command(
+    p: QuadrotorParams, position: Sequence[float], velocity: Sequence[float], target: TrackingTarget
+) -> tuple[float, float, float]:
+    """World thrust vector [N] for the cascaded P-P loops, gravity and drag cancelled, limited."""
+    vref = [0.0, 0.0, 0.0] if target.velocity is None else [float(x) for x in target.velocity]
+    if target.position is not None:
+        for k in range(3):
+            vref[k] += p.position_gain * (float(target.position[k]) - position[k])
+    h = math.hypot(vref[0], vref[1])
+    if h > p.max_speed_mps:
+        vref[0], vref[1] = vref[0] * p.max_speed_mps / h, vref[1] * p.max_speed_mps / h
+    vref[2] = min(max(vref[2], -p.max_climb_mps), p.max_climb_mps)
+    accel = [p.velocity_gain * (vref[k] - velocity[k]) for k in range(3)]
+    if target.acceleration is not None:
+        accel = [accel[k] + float(target.acceleration[k]) for k in range(3)]
+    accel[2] += GRAVITY
+    drag = p.drag_linear + p.drag_quadratic * math.sqrt(sum(x * x for x in velocity))
+    thrust = [p.mass_kg * accel[k] + drag * velocity[k] for k in range(3)]
+    return _limit_thrust(thrust[0], thrust[1], thrust[2], p)
+
+
+def _limit_thrust(
+    fx: float, fy: float, fz: float, p: QuadrotorParams
+) -> tuple[float, float, float]:
+    vertical = min(max(fz, 0.0), p.max_thrust_n)
+    h_norm = math.hypot(fx, fy)
+    h_max = min(
+        vertical * math.tan(p.max_tilt_rad), math.sqrt(max(p.max_thrust_n**2 - vertical**2, 0.0))
+    )
+    if h_norm > h_max:
+        fx, fy = fx * h_max / h_norm, fy * h_max / h_norm
+    return fx, fy, vertical
+
+
+def _yaw_command(p: QuadrotorParams, yaw: float, target: TrackingTarget, dt: float) -> float:
+    if target.yaw is not None:
+        return float(target.yaw)
+    if target.yaw_rate is not None:
+        return yaw + min(max(float(target.yaw_rate), -p.max_yaw_rate_rps), p.max_yaw_rate_rps) * dt
+    return yaw
+
+
+def _thrust_direction(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """World direction of the body z axis for ZYX Euler angles."""
+    x, y, z = math.cos(roll) * math.sin(pitch), -math.sin(roll), math.cos(roll) * math.cos(pitch)
+    c, s = math.cos(yaw), math.sin(yaw)
+    return c * x - s * y, s * x + c * y, z
+
+
+def _roll_pitch_for(direction: Sequence[float], yaw: float) -> tuple[float, float]:
+    """Roll and pitch [rad] that point the body z axis along unit ``direction`` at heading ``yaw``."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    x, y, z = (
+        c * direction[0] + s * direction[1],
+        -s * direction[0] + c * direction[1],
+        direction[2],
+    )
+    roll = math.asin(min(max(-y, -1.0), 1.0))
+    return roll, math.atan2(x, z)
+
+
+def _body_rates(
+    roll_pitch: tuple[float, float], euler_rates: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """Body FLU angular velocity [rad/s] from ZYX Euler angle rates."""
+    roll, pitch = roll_pitch
+    droll, dpitch, dyaw = euler_rates
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    return droll - dyaw * sp, dpitch * cr + dyaw * sr * cp, -dpitch * sr + dyaw * cr * cp
 
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -392,38 +442,18 @@ def _vector3(value: object, name: str) -> np.ndarray:
     return v.copy()
 
 
-def _limit_velocity(v: np.ndarray, max_horizontal: float, max_vertical: float) -> np.ndarray:
-    h = float(np.linalg.norm(v[:2]))
-    out = v.copy()
-    if h > max_horizontal:
-        out[:2] *= max_horizontal / h
-    out[2] = float(np.clip(out[2], -max_vertical, max_vertical))
-    return out
-
-
-def _clip_tilt(direction: np.ndarray, max_tilt: float) -> np.ndarray:
+def _clip_tilt(
+    direction: tuple[float, float, float], max_tilt: float
+) -> tuple[float, float, float]:
     """Unit vector ``direction`` rotated towards up so its angle from up is at most max_tilt."""
     if direction[2] >= math.cos(max_tilt):
         return direction
-    h = direction[:2]
-    h_norm = float(np.linalg.norm(h))
+    h_norm = math.hypot(direction[0], direction[1])
     if h_norm < 1e-12:
-        return _UP.copy()
-    return np.array([*(h / h_norm * math.sin(max_tilt)), math.cos(max_tilt)])
+        return 0.0, 0.0, 1.0
+    k = math.sin(max_tilt) / h_norm
+    return direction[0] * k, direction[1] * k, math.cos(max_tilt)
 
 
 def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def _body_rate(r0: np.ndarray, r1: np.ndarray, dt: float) -> np.ndarray:
-    """Body angular velocity [rad/s] taking r0 to r1 in dt (log map of r0^T r1)."""
-    delta = r0.T @ r1
-    cos_angle = float(np.clip((np.trace(delta) - 1.0) / 2.0, -1.0, 1.0))
-    angle = math.acos(cos_angle)
-    axis_scaled = np.array(
-        [delta[2, 1] - delta[1, 2], delta[0, 2] - delta[2, 0], delta[1, 0] - delta[0, 1]]
-    )
-    if angle < 1e-9:
-        return axis_scaled / (2.0 * dt)
-    return axis_scaled * (angle / (2.0 * math.sin(angle) * dt))
