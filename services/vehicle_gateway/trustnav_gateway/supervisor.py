@@ -1,0 +1,304 @@
+"""The safety supervisor: decides, every setpoint cycle, whether a plan is flown or the vehicle holds.
+
+Pure (plans, vehicle snapshots and times in; decisions and SafetyEvents out), so every rule is
+tested without a link or a bus. The rules are written down in the package README.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from trustnav_gateway.setpoints import Plan, Sample, sample, stopping_point
+from trustnav_schemas.messages import SafetyEvent
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """Limits the supervisor enforces (SI units, world ENU).
+
+    stale_after_s: a plan whose first waypoint is older than this is not flown (brake and hold).
+    future_tolerance_s: a plan stamped further in the future than this is refused (clock trouble).
+    max_jump_m: the plan, sampled now, must be this close to the vehicle.
+    max_speed_mps / max_accel_mps2: limits on the plan's velocity and acceleration profile.
+    max_tracking_error_m: while tracking, a larger gap to the setpoint stops the plan and holds.
+    geofence_min / geofence_max: corners of the allowed box [m]; every waypoint must lie inside.
+    brake_decel_mps2: deceleration assumed for the stopping point the hold flies to.
+    link_recovery_hold_s: after the link comes back the vehicle holds at least this long.
+    """
+
+    stale_after_s: float = 0.5
+    future_tolerance_s: float = 0.2
+    max_jump_m: float = 1.0
+    max_speed_mps: float = 3.0
+    max_accel_mps2: float = 6.0
+    max_tracking_error_m: float = 2.0
+    geofence_min: tuple[float, float, float] = (-20.0, -20.0, 0.0)
+    geofence_max: tuple[float, float, float] = (20.0, 20.0, 6.0)
+    brake_decel_mps2: float = 3.0
+    link_recovery_hold_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in (
+            "stale_after_s",
+            "future_tolerance_s",
+            "max_jump_m",
+            "max_speed_mps",
+            "max_accel_mps2",
+            "max_tracking_error_m",
+            "brake_decel_mps2",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(
+                    f"SupervisorConfig.{name} must be a finite number > 0, got {value!r}"
+                )
+        if not (math.isfinite(self.link_recovery_hold_s) and self.link_recovery_hold_s >= 0):
+            raise ValueError("SupervisorConfig.link_recovery_hold_s must be finite and >= 0")
+        low, high = np.asarray(self.geofence_min, float), np.asarray(self.geofence_max, float)
+        if low.shape != (3,) or high.shape != (3,) or not np.all(np.isfinite(np.r_[low, high])):
+            raise ValueError("SupervisorConfig.geofence_min/max must be finite (x, y, z) corners")
+        if not np.all(low < high):
+            raise ValueError(
+                f"SupervisorConfig: geofence_min {self.geofence_min} must be below geofence_max "
+                f"{self.geofence_max} on every axis"
+            )
+
+
+@dataclass(frozen=True)
+class VehicleSnapshot:
+    """What the supervisor needs to know about the vehicle now (world ENU).
+
+    flying: in the air and not taking off or landing (only then are setpoints streamed).
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    connected: bool
+    armed: bool
+    mode: str
+    flying: bool
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What to send this cycle: a tracking sample, a hold position, or nothing (idle / link lost)."""
+
+    action: Literal["track", "hold", "none"]
+    status: str
+    sample: Sample | None = None
+    hold_position: np.ndarray | None = None
+
+
+def check_plan(
+    plan: Plan, now_ns: int, position: np.ndarray | None, config: SupervisorConfig
+) -> list[str]:
+    """Every reason ``plan`` must not be flown, in words (empty: acceptable)."""
+    reasons: list[str] = []
+    points, speeds = plan.waypoints, plan.velocities
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) < 2:
+        return [f"waypoints must be (H >= 2, 3), got {points.shape}"]
+    if not (math.isfinite(plan.dt_s) and plan.dt_s > 0):
+        return [f"dt_s must be finite and > 0, got {plan.dt_s}"]
+    bad = ~np.isfinite(points).all(axis=1) | ~np.isfinite(speeds).all(axis=1)
+    if bad.any():
+        # Nothing else can be judged on a plan with holes in it.
+        return [f"non-finite values (NaN/inf) at waypoints {np.flatnonzero(bad)[:5].tolist()}"]
+    age_s = (now_ns - plan.stamp_ns) * 1e-9
+    if age_s < -config.future_tolerance_s:
+        reasons.append(f"stamped {-age_s:.2f} s in the future (clock skew?)")
+    elif age_s > config.stale_after_s:
+        reasons.append(f"already {age_s:.2f} s old on arrival (limit {config.stale_after_s} s)")
+    low, high = np.asarray(config.geofence_min), np.asarray(config.geofence_max)
+    outside = ((points < low) | (points > high)).any(axis=1)
+    if outside.any():
+        i = int(np.flatnonzero(outside)[0])
+        reasons.append(
+            f"waypoint {i} at {_fmt(points[i])} outside the geofence {_fmt(low)}..{_fmt(high)}"
+            f" ({int(outside.sum())} waypoints outside)"
+        )
+    speed = np.linalg.norm(speeds, axis=1)
+    if speed.max() > config.max_speed_mps:
+        i = int(speed.argmax())
+        reasons.append(
+            f"speed {speed[i]:.2f} m/s at waypoint {i} over the {config.max_speed_mps} m/s limit"
+        )
+    accel = np.linalg.norm(plan.accelerations(), axis=1)
+    if accel.max() > config.max_accel_mps2:
+        i = int(accel.argmax())
+        reasons.append(
+            f"acceleration {accel[i]:.2f} m/s^2 at waypoint {i} over the "
+            f"{config.max_accel_mps2} m/s^2 limit"
+        )
+    if position is not None:
+        gap = float(np.linalg.norm(sample(plan, now_ns).position - position))
+        if gap > config.max_jump_m:
+            reasons.append(
+                f"starts {gap:.2f} m from the vehicle (jump limit {config.max_jump_m} m)"
+            )
+    return reasons
+
+
+def _fmt(v: np.ndarray) -> str:
+    return "(" + ", ".join(f"{c:.2f}" for c in v) + ")"
+
+
+@dataclass
+class _Hold:
+    position: np.ndarray
+    reason: str
+
+
+@dataclass
+class Supervisor:
+    """Owns the current plan and the hold; offer() plans as they arrive, step() every cycle.
+
+    SafetyEvents accumulate in ``events`` until drained; ``counters`` counts every decision.
+    Not thread-safe: the gateway calls it from its control loop only.
+    """
+
+    config: SupervisorConfig = field(default_factory=SupervisorConfig)
+    events: list[SafetyEvent] = field(default_factory=list)
+    counters: Counter = field(default_factory=Counter)
+    _plan: Plan | None = None
+    _hold: _Hold | None = None
+    _commanded_hold: bool = False
+    _link_was_lost: bool = False
+    _recovery_hold_until_ns: int = 0
+    _tracking: bool = False
+    _hold_reason: str = "no plan"
+
+    @property
+    def plan(self) -> Plan | None:
+        return self._plan
+
+    def drain_events(self) -> list[SafetyEvent]:
+        events, self.events = self.events, []
+        return events
+
+    def _event(
+        self, now_ns: int, decision: str, reason: str, trajectory_stamp_ns: int | None = None
+    ) -> None:
+        self.counters[f"safety_{decision}"] += 1
+        level = logging.DEBUG if decision == "accept" else logging.WARNING
+        if decision in ("resume", "hold") and not reason.startswith(("link", "tracking")):
+            level = logging.INFO
+        logger.log(level, "supervisor %s: %s", decision, reason)
+        self.events.append(
+            SafetyEvent(
+                stamp_ns=max(0, now_ns),
+                decision=decision,
+                reason=reason,
+                trajectory_stamp_ns=trajectory_stamp_ns,
+            )
+        )
+
+    # -- inputs ----------------------------------------------------------------------------
+
+    def offer(self, plan: Plan, now_ns: int, vehicle: VehicleSnapshot | None) -> bool:
+        """A new plan from the planner: accepted (it replaces the current one) or rejected."""
+        if self._commanded_hold:
+            # An operator's hold outranks the planner until they resume; not a safety finding.
+            self.counters["plans_ignored_while_held"] += 1
+            return False
+        position = vehicle.position if vehicle is not None else None
+        reasons = check_plan(plan, now_ns, position, self.config)
+        if reasons:
+            self.reject("; ".join(reasons), now_ns, plan.stamp_ns)
+            return False
+        self._plan = plan
+        self._hold_reason = "no plan"
+        self._event(now_ns, "accept", "within limits", plan.stamp_ns)
+        return True
+
+    def reject(self, reason: str, now_ns: int, trajectory_stamp_ns: int | None = None) -> None:
+        """Refuse a plan (from check_plan, or one that could not even be decoded) and hold."""
+        self.counters["plans_rejected"] += 1
+        self._event(now_ns, "reject", reason, trajectory_stamp_ns)
+        self._plan = None
+        self._tracking = False
+        self._hold = None  # a new hold starts at the next step, from where the vehicle is then
+        self._hold_reason = f"plan rejected: {reason}"
+
+    def command_hold(self, now_ns: int, reason: str = "commanded") -> None:
+        """An operator's hold: latched until release_hold() (set_mode GUIDED or takeoff)."""
+        self._commanded_hold = True
+        self._plan = None
+        self._tracking = False
+        self._hold = None
+        self._hold_reason = reason
+
+    def release_hold(self) -> None:
+        self._commanded_hold = False
+
+    # -- the cycle -------------------------------------------------------------------------
+
+    def step(self, now_ns: int, vehicle: VehicleSnapshot) -> Decision:
+        """The decision for this cycle."""
+        if not vehicle.connected:
+            if not self._link_was_lost:
+                self._link_was_lost = True
+                self._event(now_ns, "hold", "link lost: nothing can be sent; hold when it returns")
+            self._plan, self._hold, self._tracking = None, None, False
+            return Decision("none", "link lost: will hold when it returns")
+        if self._link_was_lost:
+            self._link_was_lost = False
+            self._recovery_hold_until_ns = now_ns + int(self.config.link_recovery_hold_s * 1e9)
+            self._plan, self._hold, self._tracking = None, None, False
+            self._hold_reason = "link recovered"
+        if not vehicle.armed:
+            return self._idle("idle: disarmed")
+        if vehicle.mode != "GUIDED":
+            return self._idle(f"idle: mode {vehicle.mode}")
+        if not vehicle.flying:
+            return self._idle("idle: on the ground, taking off or landing")
+
+        if now_ns < self._recovery_hold_until_ns:
+            return self._holding(now_ns, vehicle, "link recovered")
+        if self._plan is None:
+            return self._holding(now_ns, vehicle, self._hold_reason)
+        age_s = (now_ns - self._plan.stamp_ns) * 1e-9
+        if age_s > self.config.stale_after_s:
+            stamp = self._plan.stamp_ns
+            self._plan = None
+            reason = f"stale plan: {age_s:.2f} s old (limit {self.config.stale_after_s} s)"
+            self._hold, self._tracking = None, False
+            self._event(now_ns, "brake", reason, stamp)
+            return self._holding(now_ns, vehicle, reason, announce=False)
+        now_sample = sample(self._plan, now_ns)
+        error = float(np.linalg.norm(now_sample.position - vehicle.position))
+        if error > self.config.max_tracking_error_m:
+            stamp = self._plan.stamp_ns
+            self._plan, self._hold, self._tracking = None, None, False
+            reason = f"tracking error {error:.2f} m over {self.config.max_tracking_error_m} m"
+            self._event(now_ns, "brake", reason, stamp)
+            return self._holding(now_ns, vehicle, reason, announce=False)
+        if not self._tracking:
+            self._tracking = True
+            self._hold = None
+            self._event(now_ns, "resume", "tracking a fresh plan", self._plan.stamp_ns)
+        return Decision("track", "tracking", sample=now_sample)
+
+    def _idle(self, status: str) -> Decision:
+        self._plan, self._hold, self._tracking = None, None, False
+        return Decision("none", status)
+
+    def _holding(
+        self, now_ns: int, vehicle: VehicleSnapshot, reason: str, announce: bool = True
+    ) -> Decision:
+        if self._hold is None:
+            point = stopping_point(vehicle.position, vehicle.velocity, self.config.brake_decel_mps2)
+            point = np.clip(point, self.config.geofence_min, self.config.geofence_max)
+            self._hold = _Hold(point, reason)
+            self._tracking = False
+            if announce:
+                self._event(now_ns, "hold", f"{reason}: holding at {_fmt(point)}")
+        status = "holding: commanded" if self._commanded_hold else f"holding: {self._hold.reason}"
+        return Decision("hold", status, hold_position=self._hold.position.copy())
