@@ -1,0 +1,69 @@
+#!/usr/bin/env bash
+# Sets up this checkout on a fresh machine: Debian packages, .venv, torch, every trustnav package.
+#
+#   scripts/setup.sh          runtime only
+#   scripts/setup.sh --dev    plus the test and lint tools
+#
+# torch: the CPU build (torch==2.13.0) by default. A CUDA host sets TRUSTNAV_TORCH_INDEX_URL to
+# PyTorch's wheel index for its CUDA version (see README, "GPU hosts") before running this.
+# Re-running is cheap: packages are reinstalled only when a pyproject.toml changed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+dev=0
+for arg in "$@"; do
+  case "$arg" in
+    --dev) dev=1 ;;
+    -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
+    *) echo "setup: unknown argument $arg" >&2; exit 2 ;;
+  esac
+done
+
+python=${PYTHON:-python3}
+torch_spec=${TRUSTNAV_TORCH_SPEC:-torch==2.13.0}
+debian_packages=(libusb-1.0-0)  # open3d's import needs libusb
+
+missing=()
+for pkg in "${debian_packages[@]}"; do
+  dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
+done
+if ((${#missing[@]})); then
+  echo "setup: installing Debian packages: ${missing[*]}"
+  if [[ $(id -u) -eq 0 ]]; then
+    apt-get update -qq && apt-get install -y -qq "${missing[@]}" >/dev/null
+  elif command -v sudo >/dev/null; then
+    sudo apt-get update -qq && sudo apt-get install -y -qq "${missing[@]}" >/dev/null
+  else
+    echo "setup: please install ${missing[*]} (apt-get install ${missing[*]}) and re-run" >&2
+    exit 1
+  fi
+fi
+
+if [[ ! -x .venv/bin/python ]]; then
+  echo "setup: creating .venv with $($python --version)"
+  $python -m venv .venv
+  .venv/bin/python -m pip install -q --upgrade pip
+fi
+pip=(.venv/bin/python -m pip install -q --disable-pip-version-check)
+
+stamp=.venv/.trustnav-setup
+want=$( (cat pyproject.toml schemas/pyproject.toml services/*/pyproject.toml sim/pyproject.toml; echo "dev=$dev torch=$torch_spec") | sha256sum | cut -d' ' -f1)
+if [[ -f $stamp && $(cat "$stamp") == "$want" ]]; then
+  echo "setup: .venv is up to date"
+  exit 0
+fi
+
+# torch first, so nothing below pulls a different (CUDA, several GB) build as a dependency.
+if [[ -n ${TRUSTNAV_TORCH_INDEX_URL:-} ]]; then
+  "${pip[@]}" "$torch_spec" --index-url "$TRUSTNAV_TORCH_INDEX_URL"
+else
+  "${pip[@]}" "$torch_spec"
+fi
+
+extras=""
+((dev)) && extras="[dev]"
+echo "setup: installing trustnav packages${extras:+ with dev tools}"
+"${pip[@]}" -e schemas -e services/vehicle_gateway -e services/mapping -e services/reliability \
+  -e services/planner -e sim -e ".${extras}" 2> >(grep -v -e '^\s*$' -e 'WheelFile' -e '!!' >&2)
+echo "$want" > "$stamp"
+echo "setup: done (.venv/bin/trustnav --help)"
