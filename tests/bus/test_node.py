@@ -65,9 +65,11 @@ def test_queryable_across_processes(router_endpoint, bus_settings):
 
 
 def test_request_without_queryable_times_out_clearly(bus_settings):
-    with Node("asker", bus_settings("asker"), handle_signals=False) as node:
-        with pytest.raises(RequestError, match="no queryable answered"):
-            node.request(keys.PLANNER_PLAN.at("uav9"), PlanRequest.example(), timeout=0.5)
+    with (
+        Node("asker", bus_settings("asker"), handle_signals=False) as node,
+        pytest.raises(RequestError, match="no queryable answered"),
+    ):
+        node.request(keys.PLANNER_PLAN.at("uav9"), PlanRequest.example(), timeout=0.5)
 
 
 def test_liveliness_appears_and_vanishes_when_killed(router_endpoint, bus_settings):

@@ -39,7 +39,9 @@ def test_bit_flips_are_refused_or_decode_to_a_valid_message():
 
 
 def test_wrong_type_on_a_key_is_named():
-    with pytest.raises(codec.DecodeError, match="expected trustnav.RgbdFrame, got trustnav.Goal"):
+    with pytest.raises(
+        codec.DecodeError, match=r"expected trustnav\.RgbdFrame, got trustnav\.Goal"
+    ):
         codec.decode(codec.encode(Goal.example()), RgbdFrame)
 
 
