@@ -39,22 +39,9 @@ class CameraModel:
         fy = (self.height / 2) / math.tan(math.radians(self.vfov_deg) / 2)
         return fx, fy, (self.width - 1) / 2, (self.height - 1) / 2
 
-    def scaled(self, factor: int) -> "CameraModel":
-        """The same field of view at ``factor`` times the resolution."""
-        return CameraModel(
-            self.width * factor, self.height * factor, self.hfov_deg, self.vfov_deg, self.baseline_m
-        )
-
     def directions_camera(self) -> np.ndarray:
         """float32 (H, W, 3): per-pixel ray directions in the optical frame, z component 1."""
-        fx, fy, cx, cy = self.intrinsics()
-        u = (np.arange(self.width, dtype=np.float32) - cx) / fx
-        v = (np.arange(self.height, dtype=np.float32) - cy) / fy
-        d = np.empty((self.height, self.width, 3), dtype=np.float32)
-        d[..., 0] = u[None, :]
-        d[..., 1] = v[:, None]
-        d[..., 2] = 1.0
-        return d
+        return pixel_directions(self.width, self.height, self.intrinsics())
 
     def rays(self, T_world_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World-frame ray origins float32 (H, W, 3) and directions float32 (H, W, 3); a
@@ -67,6 +54,18 @@ class CameraModel:
         )
         origins = np.broadcast_to(T[:3, 3].astype(np.float32), dirs.shape)
         return np.ascontiguousarray(origins), dirs
+
+
+def pixel_directions(
+    width: int, height: int, intrinsics: tuple[float, float, float, float]
+) -> np.ndarray:
+    """float32 (height, width, 3): optical-frame ray of each pixel ((u - cx) / fx, (v - cy) / fy, 1)."""
+    fx, fy, cx, cy = intrinsics
+    d = np.empty((height, width, 3), dtype=np.float32)
+    d[..., 0] = ((np.arange(width, dtype=np.float64) - cx) / fx)[None, :]
+    d[..., 1] = ((np.arange(height, dtype=np.float64) - cy) / fy)[:, None]
+    d[..., 2] = 1.0
+    return d
 
 
 def camera_pose(position, yaw: float, pitch: float = 0.0) -> np.ndarray:

@@ -1,0 +1,481 @@
+"""A ray-cast renderer whose stereo depth fails the way a real one does.
+
+Rays are cast on the CPU with open3d's RaycastingScene. Diffuse surfaces carry a procedural texture
+in surface coordinates and baked Lambert light (point lights with shadows, plus ambient); glass
+reflects by Schlick-Fresnel and transmits through the pane; mirrors and glossy surfaces reflect;
+emitters overexpose and bloom. Both stereo views are rendered and matched with SGBM, so glass,
+mirror and glare failures come out of the optics rather than being painted on."""
+
+import logging
+import math
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from trustnav_sim.camera import CameraModel, pixel_directions, right_camera_pose
+from trustnav_sim.materials import MATERIAL_IDS, Material
+from trustnav_sim.scene import Scene
+from trustnav_sim.stereo import StereoConfig, StereoMatcher, pool_columns
+
+logger = logging.getLogger(__name__)
+
+_ID = {m: np.uint8(i) for m, i in MATERIAL_IDS.items()}
+_TEXTURE_SIZE = 512  # texels per side of the tiling noise texture (power of two)
+_TEXEL_M = 0.012  # texel edge on the surface [m]: ~one matching pixel at 5 m
+_MAX_EDGE_M = 0.75  # faces are tessellated so baked light varies smoothly across them
+_EPS = 1e-3  # ray offset off a surface [m]
+
+# Optics. Radiance is linear; 1.0 is white at the fixed exposure.
+_GLASS_F0 = 0.04
+_GLASS_TRANSMISSION = np.array([0.9, 0.95, 0.92], dtype=np.float32)
+_MIRROR_REFLECTANCE = np.array([0.88, 0.9, 0.9], dtype=np.float32)
+_GLOSSY_REFLECTANCE = 0.35
+_EMITTER_RADIANCE = np.array([4.0, 3.9, 3.6], dtype=np.float32)
+_BLOOM_SIGMA = 0.02  # bloom kernel sigma as a fraction of the image width
+_BLOOM_GAIN = 0.6
+_NOISE_DN = 1.0  # sensor noise, grey levels (0..255)
+
+
+@dataclass
+class Observation:
+    """One left-camera observation. Images are (H, W) at the camera's resolution.
+
+    rgb: uint8 (H, W, 3). depth_stereo: float32 [m] z-depth from SGBM, NaN invalid.
+    depth_true: float32 [m] z-depth of the first surface (glass and mirrors solid), NaN no hit.
+    material: uint8 ids (materials.MATERIAL_IDS). saturation: float32 in [0, 1], how far past
+    white the pixel was exposed (bloom included). intrinsics: (fx, fy, cx, cy) [px].
+    T_world_camera: float64 (4, 4), optical frame."""
+
+    rgb: np.ndarray
+    depth_stereo: np.ndarray
+    depth_true: np.ndarray
+    material: np.ndarray
+    saturation: np.ndarray
+    intrinsics: tuple[float, float, float, float]
+    T_world_camera: np.ndarray
+
+
+def _noise_texture(seed: int = 7) -> np.ndarray:
+    """float32 (S, S) in [0, 1]: tiling multi-octave value noise, the surface pattern of diffuse
+    materials (fine octaves give stereo something to match, coarse ones look like grime)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    out = np.zeros((_TEXTURE_SIZE, _TEXTURE_SIZE), dtype=np.float32)
+    for cells, weight in ((8, 0.25), (32, 0.25), (128, 0.3), (512, 0.2)):
+        base = rng.random((cells, cells), dtype=np.float32)
+        tiled = np.tile(base, (3, 3))
+        up = cv2.resize(
+            tiled, (3 * _TEXTURE_SIZE, 3 * _TEXTURE_SIZE), interpolation=cv2.INTER_CUBIC
+        )
+        out += weight * up[_TEXTURE_SIZE : 2 * _TEXTURE_SIZE, _TEXTURE_SIZE : 2 * _TEXTURE_SIZE]
+    lo, hi = np.percentile(out, [1, 99])
+    return np.clip((out - lo) / (hi - lo), 0.0, 1.0).astype(np.float32)
+
+
+def _palette(index: int, material: Material, is_room_face: int) -> np.ndarray:
+    """A deterministic base colour per box (cardboard, rack paint, concrete) so scenes look varied."""
+    rng = np.random.default_rng(zlib.crc32(f"{index}:{material}".encode()))
+    if is_room_face >= 0:
+        return np.array([0.55, 0.55, 0.53] if is_room_face < 4 else [0.45, 0.45, 0.47], np.float32)
+    if material is Material.GLOSSY:
+        return np.array([0.35, 0.36, 0.38], np.float32)
+    choices = np.array(
+        [
+            [0.62, 0.45, 0.28],
+            [0.7, 0.55, 0.35],
+            [0.85, 0.45, 0.1],
+            [0.2, 0.35, 0.7],
+            [0.6, 0.6, 0.6],
+            [0.4, 0.42, 0.45],
+        ],
+        np.float32,
+    )
+    return choices[rng.integers(len(choices))] * rng.uniform(0.85, 1.1)
+
+
+# Face k of a box: normal along local axis k // 2 with sign (+, -)[k % 2]; tangents (axis b, c).
+_FACE_AXES = ((0, 1, 2), (1, 0, 2), (2, 0, 1))
+
+
+# Rows of the packed per-triangle attribute table (float32 (17, T)), gathered once per hit.
+_N, _ALB, _U, _U0, _V, _V0, _E = (
+    slice(0, 3),
+    slice(3, 6),
+    slice(6, 9),
+    9,
+    slice(10, 13),
+    13,
+    slice(14, 17),
+)
+
+
+class _Geometry:
+    """Triangles of every box and of the room with per-triangle optics, texture frames and baked
+    per-vertex irradiance, and the open3d scene to cast against. Arrays of points and
+    directions are (3, n) (one contiguous row per axis), which keeps numpy's arithmetic fast."""
+
+    def __init__(self, scene: Scene, threads: int = 1) -> None:
+        import open3d as o3d
+
+        self._o3d = o3d
+        self.threads = threads
+        verts: list[np.ndarray] = []
+        tris: list[np.ndarray] = []
+        rows: list[np.ndarray] = []
+        mats: list[np.ndarray] = []
+        n_vert = 0
+        lo, hi = scene.bounds_array
+        solids = [(b.center, b.size, b.yaw, b.material, False) for b in scene.boxes]
+        room = [((lo + hi) / 2, hi - lo, 0.0, Material.DIFFUSE, True)]
+        for index, (center, size, yaw, material, is_room) in enumerate(solids + room):
+            center = np.asarray(center, np.float64)
+            half = np.asarray(size, np.float64) / 2
+            c, s = math.cos(yaw), math.sin(yaw)
+            rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            rng = np.random.default_rng(zlib.crc32(f"tex:{index}".encode()))
+            for face in range(6):
+                a, bx, cx = _FACE_AXES[face // 2]
+                sign = 1.0 if face % 2 == 0 else -1.0
+                nu = max(1, math.ceil(2 * half[bx] / _MAX_EDGE_M))
+                nv = max(1, math.ceil(2 * half[cx] / _MAX_EDGE_M))
+                gu, gv = np.meshgrid(
+                    np.linspace(-half[bx], half[bx], nu + 1),
+                    np.linspace(-half[cx], half[cx], nv + 1),
+                    indexing="ij",
+                )
+                local = np.zeros((nu + 1, nv + 1, 3))
+                local[..., a] = sign * half[a]
+                local[..., bx], local[..., cx] = gu, gv
+                verts.append((local.reshape(-1, 3) @ rot.T) + center)
+                ij = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
+                q00, q10, q01, q11 = ij[:-1, :-1], ij[1:, :-1], ij[:-1, 1:], ij[1:, 1:]
+                face_tris = np.concatenate(
+                    [
+                        np.stack([q00, q10, q11], -1).reshape(-1, 3),
+                        np.stack([q00, q11, q01], -1).reshape(-1, 3),
+                    ]
+                )
+                tris.append(face_tris + n_vert)
+                n_vert += (nu + 1) * (nv + 1)
+                normal, u_axis, v_axis = np.zeros(3), np.zeros(3), np.zeros(3)
+                normal[a] = -sign if is_room else sign  # the room's faces look inwards
+                u_axis[bx], v_axis[cx] = 1.0 / _TEXEL_M, 1.0 / _TEXEL_M
+                normal, u_axis, v_axis = rot @ normal, rot @ u_axis, rot @ v_axis
+                offset = rng.uniform(0, _TEXTURE_SIZE, 2)
+                row = np.zeros(17)
+                row[_N], row[_U], row[_V] = normal, u_axis, v_axis
+                row[_ALB] = _palette(index, material, face if is_room else -1)
+                row[_U0] = offset[0] - center @ u_axis
+                row[_V0] = offset[1] - center @ v_axis
+                rows.append(np.repeat(row[:, None], len(face_tris), axis=1))
+                mats.append(np.full(len(face_tris), _ID[material], np.uint8))
+        self.vertices = np.concatenate(verts).astype(np.float32)
+        self.triangles = np.concatenate(tris).astype(np.uint32)
+        self.material = np.concatenate(mats)
+        self.attr = np.concatenate(rows, axis=1).astype(np.float32)
+        self.raycaster = o3d.t.geometry.RaycastingScene()
+        self.raycaster.add_triangles(
+            o3d.core.Tensor.from_numpy(self.vertices), o3d.core.Tensor.from_numpy(self.triangles)
+        )
+        vertex_irradiance = self._bake(scene)
+        self.attr[_E] = vertex_irradiance[self.triangles].T
+        self.attr = np.ascontiguousarray(self.attr)
+
+    def _bake(self, scene: Scene) -> np.ndarray:
+        """float32 (V,) irradiance at each vertex: ambient + sum_l I_l cos / d^2, shadowed by
+        opaque triangles (light passes glass)."""
+        o3d = self._o3d
+        vnormal = np.zeros_like(self.vertices)
+        vnormal[self.triangles.reshape(-1)] = np.repeat(self.attr[_N].T, 3, axis=0)
+        e = np.full(len(self.vertices), scene.ambient, np.float32)
+        if not scene.lights:
+            return e
+        opaque = self.material != _ID[Material.GLASS]
+        shadow = o3d.t.geometry.RaycastingScene()
+        shadow.add_triangles(
+            o3d.core.Tensor.from_numpy(self.vertices),
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(self.triangles[opaque])),
+        )
+        p = self.vertices + vnormal * _EPS * 5
+        for light in scene.lights:
+            to = np.asarray(light.position, np.float32)[None] - p
+            dist = np.maximum(np.linalg.norm(to, axis=1), 1e-6)
+            cos = np.einsum("ij,ij->i", to, vnormal) / dist
+            rays = np.concatenate([p, to / dist[:, None]], axis=1).astype(np.float32)
+            t = shadow.cast_rays(o3d.core.Tensor.from_numpy(rays))["t_hit"].numpy()
+            lit = (cos > 0) & (t >= dist - 0.02)
+            e += np.where(lit, light.intensity * cos / np.maximum(dist, 0.1) ** 2, 0.0).astype(
+                np.float32
+            )
+        return e
+
+    def cast(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rays o, d (3, n) -> t_hit (n,) [units of |d|], triangle (n,) int64 (-1: none),
+        barycentric (2, n)."""
+        rays = np.empty((o.shape[1], 6), np.float32)
+        rays[:, :3], rays[:, 3:] = o.T, d.T
+        hit = self.raycaster.cast_rays(
+            self._o3d.core.Tensor.from_numpy(rays), nthreads=self.threads
+        )
+        t = hit["t_hit"].numpy()
+        tri = hit["primitive_ids"].numpy().astype(np.int64)
+        tri[~np.isfinite(t)] = -1
+        return t, tri, hit["primitive_uvs"].numpy().T
+
+    def material_of(self, tri: np.ndarray) -> np.ndarray:
+        """uint8 material ids of triangles ``tri`` (-1 gives NONE)."""
+        return np.where(tri >= 0, np.take(self.material, np.maximum(tri, 0)), _ID[Material.NONE])
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+class Renderer:
+    """Renders Observations of one scene (the ray-casting structures are built once, here)."""
+
+    def __init__(
+        self,
+        scene: Scene,
+        camera: CameraModel | None = None,
+        stereo: StereoConfig | None = None,
+        threads: int = 1,
+    ) -> None:
+        """``threads``: ray-casting threads (1 suits one renderer per worker process; 0 = all)."""
+        self.scene = scene
+        self.camera = camera or CameraModel()
+        self.stereo_config = stereo or StereoConfig()
+        self._matcher = StereoMatcher(self.stereo_config)
+        self._geometry = _Geometry(scene, threads)
+        self._texture = _noise_texture().ravel()
+        cam, s = self.camera, self.stereo_config.scale
+        fx, fy, cx, cy = cam.intrinsics()
+        # Matching images: s times the columns; matching column s*u looks exactly along output
+        # column u, so the true depth and material come from the same primary rays.
+        self._match_intrinsics = (fx * s, fy, cx * s, cy)
+        self._match_size = (cam.width * s, cam.height)
+        dirs = pixel_directions(*self._match_size, self._match_intrinsics).reshape(-1, 3).T
+        self._match_norm = np.sqrt(_dot(dirs, dirs))  # |ray| per metre of z-depth
+        self._match_unit = np.ascontiguousarray(dirs / self._match_norm)
+        noise_rng = np.random.default_rng(11)
+        pad = 16
+        self._noise = np.round(
+            noise_rng.normal(0.0, _NOISE_DN, (3, cam.height + pad, cam.width * s + pad))
+        ).astype(np.int16)
+        self._gamma = (np.power(np.linspace(0.0, 1.0, 1024), 1 / 2.2) * 255.0 + 0.5).astype(
+            np.int16
+        )
+
+    # --- shading -------------------------------------------------------------------------------
+
+    def _diffuse(self, p: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
+        """Lambert radiance (3, n): albedo x texture x baked irradiance at hit points p (3, n)
+        on triangles ``tri`` (n,) with barycentrics (2, n)."""
+        a = np.take(self._geometry.attr[3:], tri, axis=1)  # rows from _ALB on; normals unused
+        u = _dot(p, a[3:6]) + a[6]
+        v = _dot(p, a[7:10]) + a[10]
+        u0, v0 = np.floor(u), np.floor(v)
+        fu, fv = u - u0, v - v0
+        m = _TEXTURE_SIZE - 1
+        iu, iv = u0.astype(np.int32) & m, v0.astype(np.int32) & m
+        iu1 = (iu + 1) & m
+        row0, row1 = iv * _TEXTURE_SIZE, ((iv + 1) & m) * _TEXTURE_SIZE
+        tex = self._texture
+        top = np.take(tex, row0 + iu) * (1 - fu) + np.take(tex, row0 + iu1) * fu
+        bottom = np.take(tex, row1 + iu) * (1 - fu) + np.take(tex, row1 + iu1) * fu
+        shade = (top * (1 - fv) + bottom * fv) * 0.65 + 0.35
+        e = a[11:14]
+        irradiance = e[0] * (1.0 - bary[0] - bary[1]) + e[1] * bary[0] + e[2] * bary[1]
+        return a[0:3] * (shade * irradiance)
+
+    def _trace(self, o: np.ndarray, d: np.ndarray, budget: int) -> np.ndarray:
+        """Linear radiance (3, n) along rays o, d (3, n) (d unit)."""
+        t, tri, bary = self._geometry.cast(o, d)
+        return self._shade(o, d, t, tri, bary, budget)
+
+    def _shade(self, o, d, t, tri, bary, budget: int) -> np.ndarray:
+        """Radiance (3, n) of cast rays; ``budget`` bounds further reflections/refractions."""
+        g = self._geometry
+        out = np.zeros((3, len(t)), np.float32)
+        mat = g.material_of(tri)
+
+        def select(*materials: Material) -> np.ndarray:
+            mask = mat == _ID[materials[0]]
+            for m in materials[1:]:
+                mask |= mat == _ID[m]
+            return np.flatnonzero(mask)
+
+        def points(k: np.ndarray) -> np.ndarray:
+            return np.take(o, k, axis=1) + np.take(d, k, axis=1) * t[k]
+
+        opaque = select(Material.DIFFUSE, Material.GLOSSY)
+        if len(opaque):
+            out[:, opaque] = self._diffuse(
+                points(opaque), tri[opaque], np.take(bary, opaque, axis=1)
+            )
+        out[:, select(Material.EMITTER)] = _EMITTER_RADIANCE[:, None]
+        glossy, mirror, glass = (
+            select(Material.GLOSSY),
+            select(Material.MIRROR),
+            select(Material.GLASS),
+        )
+        if budget <= 0:
+            # Out of bounces: reflective surfaces and glass show a dim stand-in.
+            out[:, mirror] = 0.15
+            out[:, glass] = 0.2
+            return out
+        special = np.concatenate([glossy, mirror, glass])
+        if len(special) == 0:
+            return out
+        p = points(special)
+        dk = np.take(d, special, axis=1)
+        n = np.take(g.attr[_N], tri[special], axis=1)
+        facing = _dot(dk, n)  # < 0: the ray arrives on the outside of the face
+        n *= np.where(facing < 0, 1.0, -1.0).astype(np.float32)  # the normal on the ray's side
+        cos = np.abs(facing)
+
+        def reflect(k: np.ndarray) -> np.ndarray:
+            r = dk[:, k] - 2.0 * _dot(dk[:, k], n[:, k]) * n[:, k]
+            return self._trace(p[:, k] + n[:, k] * _EPS, r, budget - 1)
+
+        ng, nm = len(glossy), len(mirror)
+        k_glossy, k_mirror = np.arange(ng), np.arange(ng, ng + nm)
+        k_glass = np.arange(ng + nm, len(special))
+        if ng:
+            out[:, glossy] = (1 - _GLOSSY_REFLECTANCE) * out[
+                :, glossy
+            ] + _GLOSSY_REFLECTANCE * reflect(k_glossy)
+        if nm:
+            out[:, mirror] = _MIRROR_REFLECTANCE[:, None] * reflect(k_mirror)
+        leaving = facing[k_glass] >= 0
+        front, back = k_glass[~leaving], k_glass[leaving]
+        if len(back):  # leaving a thin pane: carry on without spending a bounce
+            out[:, special[back]] = self._trace(
+                p[:, back] + dk[:, back] * _EPS, dk[:, back], budget
+            )
+        if len(front):
+            fresnel = _GLASS_F0 + (1 - _GLASS_F0) * (1 - cos[front]) ** 5
+            through = self._trace(p[:, front] + dk[:, front] * _EPS, dk[:, front], budget - 1)
+            out[:, special[front]] = (
+                fresnel * reflect(front) + (1 - fresnel) * _GLASS_TRANSMISSION[:, None] * through
+            )
+        return out
+
+    def _expose(
+        self, radiance: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Linear radiance (3, H, W) -> (uint8 sRGB image (H, W, 3), saturation float32 (H, W) in
+        [0, 1]). Light past white blooms into its neighbourhood before the sensor clips it."""
+        import cv2
+
+        peak = radiance.max(axis=0)
+        excess = np.maximum(peak - 1.0, 0.0)
+        if excess.any():
+            sigma = _BLOOM_SIGMA * radiance.shape[2] / self.stereo_config.scale
+            bloom = cv2.GaussianBlur(
+                excess, (0, 0), sigmaX=sigma * self.stereo_config.scale, sigmaY=sigma
+            )
+            bloom *= _BLOOM_GAIN
+            radiance = radiance + bloom
+            peak = peak + bloom
+        saturation = np.clip((peak - 0.9) / 0.4, 0.0, 1.0)
+        h, w = peak.shape
+        dy, dx = rng.integers(0, 16, 2)
+        level = (np.clip(radiance, 0.0, 1.0) * 1023.0 + 0.5).astype(np.int16)
+        encoded = np.take(self._gamma, level) + self._noise[:, dy : dy + h, dx : dx + w]
+        image = np.clip(encoded, 0, 255).astype(np.uint8)
+        return np.ascontiguousarray(image.transpose(1, 2, 0)), saturation
+
+    def _primary(self, T_world_camera: np.ndarray, budget: int = 3):
+        """Render one matching-resolution view: radiance (3, H, sW) and its primary cast."""
+        d = T_world_camera[:3, :3].astype(np.float32) @ self._match_unit
+        o = np.repeat(T_world_camera[:3, 3].astype(np.float32)[:, None], d.shape[1], axis=1)
+        t, tri, bary = self._geometry.cast(o, d)
+        rad = self._shade(o, d, t, tri, bary, budget)
+        w, h = self._match_size
+        return rad.reshape(3, h, w), t / self._match_norm, tri
+
+    # --- public --------------------------------------------------------------------------------
+
+    def truth(self, T_world_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """True z-depth float32 (H, W) [m] (NaN: no hit) and material ids uint8 (H, W): the first
+        surface along each output pixel's ray."""
+        cam = self.camera
+        origins, dirs = cam.rays(T_world_camera)
+        t, tri, _ = self._geometry.cast(origins.reshape(-1, 3).T, dirs.reshape(-1, 3).T)
+        depth = np.where(tri >= 0, t, np.nan).astype(np.float32).reshape(cam.height, cam.width)
+        return depth, self._geometry.material_of(tri).astype(np.uint8).reshape(
+            cam.height, cam.width
+        )
+
+    def background_depth(self, T_world_camera: np.ndarray) -> np.ndarray:
+        """float32 (H, W) [m]: where the first true surface is glass, the z-depth of the first
+        non-glass surface straight behind it; where it is a mirror, the z-depth of its mirror
+        image (the mirror point pushed back along the ray by the reflected path); NaN elsewhere.
+        This is the depth a stereo camera fooled by that surface reports."""
+        cam, g = self.camera, self._geometry
+        origins, dirs = cam.rays(T_world_camera)
+        o, d = origins.reshape(-1, 3).T.copy(), dirs.reshape(-1, 3).T.copy()
+        scale = np.sqrt(_dot(d, d))  # |dir| per metre of z-depth
+        unit = d / scale
+        t, tri, _ = g.cast(o, unit)
+        first = g.material_of(tri)
+        out = np.full(len(t), np.nan, np.float32)
+        travelled = t.copy()
+        current = np.flatnonzero(first == _ID[Material.GLASS])
+        for _ in range(8):  # walk through consecutive panes
+            if len(current) == 0:
+                break
+            start = o[:, current] + unit[:, current] * (travelled[current] + _EPS)
+            tt, tr, _ = g.cast(start, unit[:, current])
+            travelled[current] += tt + _EPS
+            mat = g.material_of(tr)
+            done = mat != _ID[Material.GLASS]
+            found = current[done & (tr >= 0)]
+            out[found] = travelled[found] / scale[found]
+            current = current[~done]
+        mirror = np.flatnonzero(first == _ID[Material.MIRROR])
+        if len(mirror):
+            um = unit[:, mirror]
+            p = o[:, mirror] + um * t[mirror]
+            n = np.take(g.attr[_N], tri[mirror], axis=1)
+            n = n * np.sign(-_dot(um, n))
+            r = um - 2.0 * _dot(um, n) * n
+            tt, tr, _ = g.cast(p + n * _EPS, r)
+            ok = tr >= 0
+            out[mirror[ok]] = (t[mirror[ok]] + tt[ok]) / scale[mirror[ok]]
+        return out.reshape(cam.height, cam.width)
+
+    def observe(self, T_world_camera: np.ndarray) -> Observation:
+        """Render the left and right views, match them, and return the left Observation."""
+        import cv2
+
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise ValueError(f"T_world_camera must be a finite 4x4 matrix, got shape {T.shape}")
+        rng = np.random.default_rng(zlib.crc32(T.tobytes()))
+        s, cam = self.stereo_config.scale, self.camera
+        left_rad, t_left, tri_left = self._primary(T)
+        right_rad, _, _ = self._primary(right_camera_pose(T, cam.baseline_m))
+        left, saturation = self._expose(left_rad, rng)
+        right, _ = self._expose(right_rad, rng)
+        grey_l = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
+        grey_r = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
+        depth_stereo = self._matcher.depth(
+            grey_l, grey_r, self._match_intrinsics[0], cam.baseline_m
+        )
+        rgb = np.clip(pool_columns(left, s) + 0.5, 0, 255).astype(np.uint8)
+        shape = (cam.height, cam.width)
+        tri = tri_left.reshape(cam.height, -1)[:, ::s]
+        depth_true = np.where(tri >= 0, t_left.reshape(cam.height, -1)[:, ::s], np.nan)
+        return Observation(
+            rgb=np.ascontiguousarray(rgb),
+            depth_stereo=depth_stereo,
+            depth_true=depth_true.astype(np.float32).reshape(shape),
+            material=self._geometry.material_of(tri).astype(np.uint8).reshape(shape),
+            saturation=np.clip(pool_columns(saturation, s), 0.0, 1.0).astype(np.float32),
+            intrinsics=cam.intrinsics(),
+            T_world_camera=T,
+        )
