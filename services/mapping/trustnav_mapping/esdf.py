@@ -60,8 +60,10 @@ class LocalEsdf:
 
         Returns (hard (N,), soft (N,), hard_gradient (N, 3), soft_gradient (N, 3)), float32, by
         trilinear interpolation (the gradient is that of the interpolant). Points outside the grid
-        read +truncation_m with a zero gradient: nothing is known there."""
-        return (*_trilinear(self, self.hard, points), *_trilinear(self, self.soft, points))
+        read NaN (distance and gradient): nothing is known there."""
+        hard, hard_gradient = _trilinear(self, self.hard, points)
+        soft, soft_gradient = _trilinear(self, self.soft, points)
+        return hard, soft, hard_gradient, soft_gradient
 
 
 def _trilinear(
@@ -69,8 +71,8 @@ def _trilinear(
 ) -> tuple[np.ndarray, np.ndarray]:
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     n = len(p)
-    value = np.full(n, esdf.truncation_m, dtype=np.float32)
-    gradient = np.zeros((n, 3), dtype=np.float32)
+    value = np.full(n, np.nan, dtype=np.float32)
+    gradient = np.full((n, 3), np.nan, dtype=np.float32)
     shape = np.array(grid.shape)
     x = (p - esdf.origin) / esdf.resolution_m
     inside = np.all(np.isfinite(x), axis=1) & np.all((x >= 0) & (x <= shape - 1), axis=1)

@@ -1,0 +1,113 @@
+"""Fusion over time: persistence out of view, free-space clearing by reliable pixels only, decay."""
+
+import numpy as np
+import pytest
+
+from trustnav_mapping.config import MappingConfig
+from trustnav_mapping.core import MappingCore
+from trustnav_mapping.synthetic import Box, BoxWorld
+
+EYE = (4.0, 4.3, 1.5)
+PILLAR_FACE = np.array([[5.95, 4.3, 1.5]])  # half a voxel in front of the pillar's -x face (x = 6)
+PILLAR_SURFACE = np.array([[6.05, 4.3, 1.5]])  # the voxel holding that face
+CRATE = Box((5.0, 4.0, 1.0), (5.4, 4.6, 2.0))
+
+
+def hard_log_odds(core: MappingCore, points: np.ndarray) -> np.ndarray:
+    return core.map.hard.reshape(-1)[core.map.flat_index(points)]
+
+
+@pytest.fixture
+def integrate(view):
+    """integrate(core, world, target, stamp_s, reliability, eye, clear_free_space) -> LocalEsdf;
+    reliability: "true" (the world's glass mask), a constant M, or "none" (depth only)."""
+
+    def run(core, world, target, stamp_s, reliability="true", eye=EYE, **kwargs):
+        return _integrate(view, core, world, target, stamp_s, reliability, eye, **kwargs)
+
+    return run
+
+
+def _integrate(view, core, world, target, stamp_s, reliability, eye, **kwargs):
+    depth, m, K, T = view(world, eye, target)
+    if reliability == "none":
+        m = None
+    elif reliability != "true":
+        m = np.full_like(m, reliability)
+    return core.update(depth, K, T, m, stamp_ns=int(stamp_s * 1e9), center=np.array(eye), **kwargs)
+
+
+def test_obstacles_persist_out_of_view(room, integrate):
+    core = MappingCore()
+    for i in range(3):
+        esdf = integrate(core, room, (6.3, 4.3, 1.5), 0.1 * i)
+    hard_before, _, _, _ = esdf.query(PILLAR_FACE)
+    assert hard_before[0] < 0.15
+    for i in range(5):  # turn round: the pillar is behind the camera now
+        esdf = integrate(core, room, (0.0, 4.3, 1.5), 0.5 + 0.1 * i)
+    hard_after, _, _, _ = esdf.query(PILLAR_FACE)
+    assert hard_after[0] < 0.15
+
+
+def test_glass_persists_out_of_view(room, integrate):
+    core = MappingCore()
+    eye = (5.0, 7.5, 1.5)
+    glass = np.array([[7.0, 7.5, 1.5]])
+    for i in range(3):
+        integrate(core, room, (7.5, 7.5, 1.5), 0.1 * i, eye=eye)
+    for i in range(5):
+        esdf = integrate(core, room, (2.0, 7.5, 1.5), 0.5 + 0.1 * i, eye=eye)
+    assert esdf.query(glass)[0][0] <= 0.1
+    depth_only = MappingCore()
+    for i in range(3):
+        esdf = integrate(depth_only, room, (7.5, 7.5, 1.5), 0.1 * i, reliability="none", eye=eye)
+    assert esdf.query(glass)[0][0] > 0.5  # depth sees through the glass
+
+
+def test_reliable_free_space_clears_and_unreliable_never_does(room, integrate):
+    with_crate = BoxWorld([*room.boxes, CRATE])
+    crate_face = np.array([[5.05, 4.3, 1.5]])  # the voxel holding the crate's -x face
+    for reliability, clear_free_space, cleared in (
+        (1.0, True, True),
+        (0.5, True, False),  # soft: tau_h < M <= tau_s
+        (0.0, True, False),  # hard: becomes a virtual obstacle anyway
+        ("none", False, False),  # an unmatched frame adds obstacles only
+        ("none", True, True),  # depth only: every pixel is trusted
+    ):
+        core = MappingCore()
+        for i in range(3):
+            integrate(core, with_crate, (6.3, 4.3, 1.5), 0.1 * i)
+        assert hard_log_odds(core, crate_face)[0] > 0
+        for i in range(12):
+            integrate(
+                core,
+                room,
+                (6.3, 4.3, 1.5),
+                0.5 + 0.1 * i,
+                reliability,
+                clear_free_space=clear_free_space,
+            )
+        assert (hard_log_odds(core, crate_face)[0] < 0) == cleared, (reliability, clear_free_space)
+
+
+def test_unobserved_voxels_decay(room, integrate):
+    core = MappingCore(MappingConfig(decay_s=1.0))
+    integrate(core, room, (6.3, 4.3, 1.5), 0.0)
+    integrate(core, room, (0.0, 4.3, 1.5), 0.5)
+    assert hard_log_odds(core, PILLAR_SURFACE)[0] > 0
+    for t in np.arange(0.6, 1.6, 0.1):
+        esdf = integrate(core, room, (0.0, 4.3, 1.5), t)
+    assert hard_log_odds(core, PILLAR_SURFACE)[0] == 0
+    assert esdf.query(PILLAR_FACE)[0][0] > 0.5
+    i, j, k = np.floor((PILLAR_FACE[0] - esdf.origin) / esdf.resolution_m + 0.5).astype(int)
+    assert not esdf.observed[i, j, k]
+
+
+def test_world_grid_recentres_and_keeps_the_overlap(room, integrate):
+    core = MappingCore(MappingConfig(world_extent_m=(10.0, 10.0, 4.0)))
+    integrate(core, room, (6.3, 4.3, 1.5), 0.0)
+    origin = core.map.origin_index.copy()
+    far_eye = (8.5, 8.5, 1.5)  # its local grid sticks out of the first world window
+    integrate(core, room, (9.0, 9.0, 1.5), 0.1, eye=far_eye)
+    assert not np.array_equal(origin, core.map.origin_index)
+    assert hard_log_odds(core, PILLAR_SURFACE)[0] > 0

@@ -1,0 +1,73 @@
+"""The paper's two reliability stages: virtual hard points, the soft layer, and ray spacing."""
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from trustnav_mapping.config import MappingConfig
+from trustnav_mapping.observation import observe, ray_strides
+from trustnav_mapping.synthetic import intrinsics_for
+
+
+def test_virtual_depths_run_near_to_far_no_wider_than_a_voxel():
+    config = MappingConfig(near_m=0.3, far_m=5.0, resolution_m=0.1)
+    depths = config.virtual_depths()
+    assert depths[0] == pytest.approx(0.3) and depths[-1] == pytest.approx(5.0)
+    assert np.diff(depths).max() <= 0.1 + 1e-6
+    finer = MappingConfig(virtual_step_m=0.04).virtual_depths()
+    assert np.diff(finer).max() <= 0.04 + 1e-6
+    with pytest.raises(ValidationError, match="virtual_step_m"):
+        MappingConfig(virtual_step_m=0.2)
+
+
+def test_ray_strides_keep_neighbouring_samples_under_a_voxel_apart():
+    config = MappingConfig()
+    focal = intrinsics_for(640, 480)[0]
+    depths = config.virtual_depths()
+    strides = ray_strides(config, depths, focal)
+    lateral = strides * depths / focal
+    assert np.all((lateral < config.resolution_m) | (strides == 1))
+    assert strides[0] > strides[-1]  # near the camera far fewer rays are needed
+
+
+def test_two_stages_split_pixels_by_thresholds():
+    config = MappingConfig()
+    w, h = 64, 48
+    K = intrinsics_for(w, h)
+    depth = np.full((h, w), 2.0, dtype=np.float32)
+    m = np.ones((h, w), dtype=np.float32)
+    m[:, :16] = 0.3  # hard: M <= tau_h (boundary included)
+    m[:, 16:32] = 0.6  # soft: tau_h < M <= tau_s (boundary included)
+    obs = observe(config, depth, K, np.eye(4), m)
+    assert obs.pixel_counts == {
+        "hard": 16 * h,
+        "soft": 16 * h,
+        "reliable": 32 * h,
+        "invalid_depth": 0,
+    }
+    # Virtual points lie on the rays of their pixels (x < 0 for the left columns) at every depth.
+    for cloud in (obs.virtual_hard, obs.virtual_soft):
+        assert len(cloud) > 0
+        assert cloud[:, 2].min() == pytest.approx(config.near_m)
+        assert cloud[:, 2].max() == pytest.approx(config.far_m)
+        assert np.all(cloud[:, 0] < 0)
+    assert obs.virtual_hard[:, 0].max() < obs.virtual_soft[:, 0].max()
+    # Only reliable pixels carve, and never past surface_margin_m short of the surface.
+    assert np.all(obs.free_points[:, 0] > -1e-6)
+    assert obs.free_points[:, 2].max() <= 2.0 - config.surface_margin_m + 1e-6
+    # Depth points come from every valid pixel, reliable or not.
+    assert obs.depth_points[:, 0].min() < 0 < obs.depth_points[:, 0].max()
+
+
+def test_uint8_reliability_and_wrong_shapes():
+    config = MappingConfig()
+    K = intrinsics_for(32, 24)
+    depth = np.full((24, 32), 2.0, dtype=np.float32)
+    obs = observe(config, depth, K, np.eye(4), np.zeros((24, 32), dtype=np.uint8))
+    assert obs.pixel_counts["hard"] == 24 * 32 and len(obs.free_points) == 0
+    with pytest.raises(ValueError, match="reliability map has shape"):
+        observe(config, depth, K, np.eye(4), np.zeros((12, 16), dtype=np.uint8))
+    with pytest.raises(ValueError, match="within"):
+        observe(config, depth, K, np.eye(4), np.full((24, 32), 1.5, dtype=np.float32))
+    with pytest.raises(ValueError, match="float metres"):
+        observe(config, depth.astype(np.uint16), K, np.eye(4))
