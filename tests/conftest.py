@@ -1,29 +1,12 @@
 """Fixtures shared by every test: a real zenoh router on a free loopback port, and bus settings."""
 
-import socket
 import subprocess
 import sys
-import time
 
 import pytest
+from testutil import free_port, wait_for_port
 
 from trustnav_bus import BusSettings
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for_port(port: int, timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
 
 
 @pytest.fixture

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from testutil import wait_until
 
 from trustnav_bus import Node, RequestError
 from trustnav_schemas import keys
@@ -22,15 +23,6 @@ def start_peer(role: str, endpoint: str, *args: str) -> subprocess.Popen:
     )
     assert process.stdout.readline().strip() == "ready"
     return process
-
-
-def wait_until(predicate, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return predicate()
 
 
 def test_two_process_pub_sub(router_endpoint, bus_settings):
