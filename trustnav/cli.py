@@ -52,7 +52,9 @@ ConnectOption = Annotated[
         "--connect", "-c", help="zenoh endpoint(s) to connect to (default tcp/127.0.0.1:7447)"
     ),
 ]
-ModeOption = Annotated[str | None, typer.Option("--mode", help="zenoh mode: peer or client")]
+ModeOption = Annotated[
+    str | None, typer.Option("--mode", help="zenoh mode: client (default) or peer")
+]
 
 
 @app.callback()
@@ -76,11 +78,10 @@ def _fail(message: str, code: int = 2) -> typer.Exit:
 def _bus(connect: list[str] | None, mode: str | None, instance: str):
     from trustnav_bus import BusSettings, SettingsError
 
-    overrides = {"instance": instance, "listen": []}
+    # Command-line tools are clients: they reach everything through the router, open no port.
+    overrides = {"instance": instance, "listen": [], "mode": mode or "client"}
     if connect:
         overrides["connect"] = connect
-    if mode:
-        overrides["mode"] = mode
     try:
         return BusSettings(**overrides)
     except (ValueError, SettingsError) as error:
