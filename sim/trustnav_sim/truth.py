@@ -80,7 +80,9 @@ class TrueDistanceField:
         all_boxes = np.arange(len(self._center))
         upper = min(self._room(centre)[0], self._boxes(centre, all_boxes)[0]) + radius
         gap = np.maximum(np.maximum(self._aabb_lo - hi, lo - self._aabb_hi), 0.0)
-        near = np.flatnonzero(np.linalg.norm(gap, axis=1) <= upper)
+        # A box can only be nearest if its bounding-box gap is within the upper bound; boxes that
+        # overlap the group (gap 0) stay whenever the bound is negative.
+        near = np.flatnonzero(np.linalg.norm(gap, axis=1) <= max(upper, 0.0) + 1e-6)
         return np.minimum(self._room(p), self._boxes(p, near))
 
     def distance(self, points: np.ndarray) -> np.ndarray:
