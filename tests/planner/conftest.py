@@ -1,0 +1,87 @@
+"""A tiny synthetic trustnav dataset on disk (real manifest and shards) plus random features."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from trustnav_schemas.dataset import write_manifest, write_shard
+
+# Tiny tensors: one intra-op thread avoids oversubscribing the shared cores (20x faster under load).
+torch.set_num_threads(1)
+
+WIDTH, HEIGHT, HORIZON, DT = 32, 24, 16, 0.1
+# Camera optical frame at the ego origin looking along ego x: x_c = -y_e, y_c = -z_e, z_c = x_e.
+R_EGO_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def make_sample(rng: np.random.Generator, yaw: float) -> dict:
+    """Straight-ish flight towards a goal a few metres ahead, with a smooth lateral bend."""
+    speed = rng.uniform(0.5, 1.5)
+    bend = rng.uniform(-0.5, 0.5)
+    t = np.arange(HORIZON) * DT
+    traj = np.stack([speed * t, bend * t**2, 0.05 * t], axis=-1).astype(np.float32)
+    t_world_ego = np.eye(4)
+    t_world_ego[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
+    t_world_ego[:3, 3] = rng.uniform(-2, 2, 3)
+    t_world_camera = t_world_ego.copy()
+    t_world_camera[:3, :3] = t_world_ego[:3, :3] @ R_EGO_CAMERA
+    teacher = np.ones((HEIGHT, WIDTH), np.float32)
+    teacher[:, : WIDTH // 2] = 0.2  # the left half of the image is unreliable
+    return {
+        "rgb": rng.integers(0, 255, (HEIGHT, WIDTH, 3), dtype=np.uint8),
+        "depth_stereo": np.full((HEIGHT, WIDTH), 3.0, np.float32),
+        "depth_true": np.full((HEIGHT, WIDTH), 3.0, np.float32),
+        "material": np.zeros((HEIGHT, WIDTH), np.uint8),
+        "teacher": teacher,
+        "intrinsics": np.array([20.0, 20.0, WIDTH / 2 - 0.5, HEIGHT / 2 - 0.5]),
+        "T_world_camera": t_world_camera,
+        "T_world_ego": t_world_ego,
+        "v0": np.array([speed, 0.0, 0.05], np.float32),
+        "goal": traj[-1] + np.array([0.5, 0.0, 0.0], np.float32),
+        "trajectory": traj,
+        "scene_id": np.array("scene-0"),
+    }
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("planner-data")
+    rng = np.random.default_rng(0)
+    shards = []
+    counts = {"train": 48, "val": 16}
+    for index, (split, n) in enumerate(counts.items()):
+        samples = [make_sample(rng, rng.uniform(-np.pi, np.pi)) for _ in range(n)]
+        shards.append(
+            write_shard(
+                root,
+                f"shards/shard-{index:04d}.npz",
+                samples,
+                scene_id="scene-0",
+                scene_index=index,
+                split=split,
+                resolution=(WIDTH, HEIGHT),
+                horizon=HORIZON,
+                compress=False,
+            ).to_json()
+        )
+    write_manifest(
+        root,
+        {
+            "format": "trustnav-dataset",
+            "format_version": 1,
+            "resolution": [WIDTH, HEIGHT],
+            "horizon": HORIZON,
+            "dt_s": DT,
+            "material_names": {"0": "diffuse"},
+            "shards": shards,
+        },
+    )
+    features = root / "features"
+    features.mkdir()
+    for split, n in counts.items():
+        np.savez(
+            features / f"{split}.npz", image_tokens=rng.normal(size=(n, 6, 16)).astype(np.float16)
+        )
+    return root
