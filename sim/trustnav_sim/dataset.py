@@ -1,0 +1,567 @@
+"""Dataset generation: scenes -> rendered observations, teacher maps and flown expert trajectories.
+
+The paper's four-stage pipeline, one shard per scene, seeded by (dataset seed, scene index) so a
+shard is the same on any machine and a cluster splits the scene range across jobs. The format
+itself (manifest, shards, reader) lives in trustnav_schemas.dataset.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import re
+import subprocess
+import time
+from collections import Counter
+from collections.abc import Callable
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trustnav_schemas.dataset import (
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    MANIFEST_FILE,
+    SCENES_DIR,
+    SHARDS_DIR,
+    SPLITS,
+    DatasetError,
+    ShardRecord,
+    verify_shard,
+    write_manifest,
+    write_shard,
+)
+from trustnav_sim.expert import DROP_REASONS, ExpertConfig, ExpertFailure, ego_pose, world_to_ego
+from trustnav_sim.materials import MATERIAL_NAMES
+from trustnav_sim.scene import Scene, SceneConfig, generate_scene, load_scene, save_scene
+
+logger = logging.getLogger(__name__)
+
+#: Reasons a sampling attempt is dropped, beyond the expert's (DROP_REASONS).
+SAMPLING_DROPS = ("no_free_start", "goal_outside")
+
+
+@dataclass(frozen=True)
+class SamplingConfig:
+    """How start poses, goals and start velocities are drawn (SI units, angles in rad)."""
+
+    altitude_m: tuple[float, float] = (0.8, 2.0)  # start and goal height above the floor
+    start_clearance_m: float = 0.6  # minimum true distance of the start from any surface
+    goal_distance_m: tuple[float, float] = (2.0, 6.0)
+    goal_fov_fraction: float = 0.8  # goals lie within this share of the half fields of view
+    v0_max_mps: float = 1.5
+    v0_max_angle_rad: float = math.radians(60.0)  # v0 direction around the heading
+    v0_max_vertical_mps: float = 0.2
+    starts_per_sample: int = 10  # rendered start poses tried per sample before giving up
+    goals_per_start: int = 3
+
+    def __post_init__(self) -> None:
+        for name in ("altitude_m", "goal_distance_m"):
+            lo, hi = getattr(self, name)
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
+                raise ValueError(
+                    f"SamplingConfig.{name} must be (min, max) with 0 < min <= max, got {(lo, hi)}"
+                )
+        if not 0 < self.goal_fov_fraction <= 1:
+            raise ValueError(
+                f"SamplingConfig.goal_fov_fraction must be in (0, 1], got {self.goal_fov_fraction}"
+            )
+        for name in ("start_clearance_m", "v0_max_mps", "v0_max_angle_rad", "v0_max_vertical_mps"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"SamplingConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        for name in ("starts_per_sample", "goals_per_start"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"SamplingConfig.{name} must be >= 1, got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """Everything that decides a dataset's content. Two runs with equal configs write equal shards;
+    ``scene_start``/``scenes`` only choose which shards a run writes (a cluster job's range)."""
+
+    seed: int = 0
+    scenes: int = 10
+    samples_per_scene: int = 16
+    scene_start: int = 0
+    width: int = 320
+    height: int = 240
+    split: tuple[float, float, float] = (0.8, 0.1, 0.1)  # train, val, test shares of the scenes
+    compress: bool = False
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"DatasetConfig.seed must be an integer >= 0, got {self.seed!r}")
+        if self.scenes < 1 or self.samples_per_scene < 1 or self.scene_start < 0:
+            raise ValueError(
+                "DatasetConfig: scenes and samples_per_scene must be >= 1 and scene_start >= 0, got "
+                f"{self.scenes}, {self.samples_per_scene}, {self.scene_start}"
+            )
+        if self.width < 16 or self.height < 16:
+            raise ValueError(
+                f"DatasetConfig: resolution must be at least 16x16, got {self.width}x{self.height}"
+            )
+        if (
+            len(self.split) != 3
+            or min(self.split) < 0
+            or not math.isclose(sum(self.split), 1.0, abs_tol=1e-6)
+        ):
+            raise ValueError(
+                f"DatasetConfig.split must be three shares >= 0 summing to 1, got {self.split}"
+            )
+
+    def content(self) -> dict[str, Any]:
+        """The part of the config that decides shard content (the range is excluded)."""
+        data = {
+            "seed": self.seed,
+            "samples_per_scene": self.samples_per_scene,
+            "resolution": [self.width, self.height],
+            "split": list(self.split),
+            "compress": self.compress,
+            "scene": self.scene.model_dump(mode="json"),
+            "expert": asdict(self.expert),
+            "sampling": _jsonable(asdict(self.sampling)),
+        }
+        return json.loads(json.dumps(data))
+
+
+@dataclass(frozen=True)
+class SceneSource:
+    """Where scene ``index`` comes from: generated from its seed, or a user's scene file."""
+
+    index: int
+    scene_id: str
+    seed: int
+    file: str | None = None
+
+    def load(self, config: SceneConfig) -> Scene:
+        return load_scene(self.file) if self.file else generate_scene(self.seed, config)
+
+
+def scene_seed(seed: int, index: int) -> int:
+    """The generator seed of scene ``index`` of a dataset with ``seed`` (independent of ranges)."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint32)[0])
+
+
+def scene_split(seed: int, index: int, shares: tuple[float, float, float]) -> str:
+    """train/val/test for scene ``index``: a per-scene draw, so splits never share a scene and do
+    not depend on which range a job generates."""
+    u = np.random.default_rng([seed, index, 7]).random()
+    cumulative = np.cumsum(shares)
+    return SPLITS[min(int(np.searchsorted(cumulative, u, side="right")), 2)]
+
+
+def scene_sources(config: DatasetConfig, scene_files: Path | None = None) -> list[SceneSource]:
+    """The scenes a run covers: indices scene_start .. scene_start + scenes - 1 (of the sorted
+    files in ``scene_files`` when given)."""
+    indices = range(config.scene_start, config.scene_start + config.scenes)
+    if scene_files is None:
+        return [
+            SceneSource(i, f"gen-{config.seed}-{i:06d}", scene_seed(config.seed, i))
+            for i in indices
+        ]
+    files = sorted(Path(scene_files).glob("*.json"))
+    if not files:
+        raise DatasetError(f"{scene_files}: no scene files (*.json) found")
+    if indices.stop > len(files):
+        raise DatasetError(
+            f"{scene_files}: holds {len(files)} scene files, the run asks for scenes {indices.start}..{indices.stop - 1}"
+        )
+    sources = []
+    for i in indices:
+        stem = re.sub(r"[^A-Za-z0-9_.-]", "_", files[i].stem)[:48]
+        sources.append(
+            SceneSource(i, f"file-{i:06d}-{stem}", scene_seed(config.seed, i), str(files[i]))
+        )
+    return sources
+
+
+def shard_file(index: int) -> str:
+    return f"{SHARDS_DIR}/shard-{index:06d}.npz"
+
+
+def record_file(index: int) -> str:
+    return f"{SHARDS_DIR}/shard-{index:06d}.json"
+
+
+# --- one scene -> one shard --------------------------------------------------------------------
+
+
+def generate_samples(
+    scene: Scene, source: SceneSource, config: DatasetConfig
+) -> tuple[list[dict[str, Any]], Counter]:
+    """Render, label and plan ``config.samples_per_scene`` samples in ``scene``.
+
+    Returns the samples (dicts of SAMPLE_FIELDS) and the count of dropped attempts per reason."""
+    from trustnav_sim.camera import CameraModel, camera_pose
+    from trustnav_sim.expert import ExpertPlanner, virtual_obstacles
+    from trustnav_sim.render import Renderer
+    from trustnav_sim.teacher import MaterialTeacher
+    from trustnav_sim.truth import TrueDistanceField
+
+    cfg, sampling = config.expert, config.sampling
+    camera = CameraModel(config.width, config.height)
+    renderer = Renderer(scene, camera)
+    teacher = MaterialTeacher()
+    truth = TrueDistanceField(scene)
+    planner = ExpertPlanner(truth, cfg)
+    rng = np.random.default_rng([config.seed, source.index, 1])
+    lo, hi = scene.bounds_array
+    floor = lo[2]
+    half_h = math.radians(camera.hfov_deg) / 2 * sampling.goal_fov_fraction
+    half_v = math.radians(camera.vfov_deg) / 2 * sampling.goal_fov_fraction
+    samples: list[dict[str, Any]] = []
+    dropped: Counter = Counter()
+    attempts = config.samples_per_scene * sampling.starts_per_sample
+    for _ in range(attempts):
+        if len(samples) == config.samples_per_scene:
+            break
+        start = _free_start(rng, truth, lo, hi, floor, sampling)
+        if start is None:
+            dropped["no_free_start"] += 1
+            continue
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        T_world_camera = camera_pose(start, yaw)
+        obs = renderer.observe(T_world_camera)
+        reliability = teacher.reliability(obs.rgb, obs.depth_stereo, obs.material, obs.saturation)
+        virtual = virtual_obstacles(
+            reliability,
+            obs.depth_true,
+            obs.intrinsics,
+            T_world_camera,
+            cfg.virtual_band_m,
+            cfg.virtual_stride_px,
+        )
+        for _ in range(sampling.goals_per_start):
+            goal = _goal_in_view(rng, start, yaw, half_h, half_v, lo, hi, floor, sampling)
+            if goal is None:
+                dropped["goal_outside"] += 1
+                continue
+            v0 = _start_velocity(rng, yaw, sampling)
+            result = planner.plan(start, yaw, v0, goal, virtual)
+            if isinstance(result, ExpertFailure):
+                dropped[result.reason] += 1
+                continue
+            samples.append(
+                {
+                    "rgb": obs.rgb,
+                    "depth_stereo": obs.depth_stereo,
+                    "depth_true": obs.depth_true,
+                    "material": obs.material,
+                    "teacher": reliability,
+                    "intrinsics": np.asarray(obs.intrinsics, dtype=np.float64),
+                    "T_world_camera": T_world_camera,
+                    "T_world_ego": ego_pose(start, yaw),
+                    "v0": world_to_ego(start + v0, start, yaw),
+                    "goal": world_to_ego(goal, start, yaw),
+                    "trajectory": world_to_ego(result.waypoints, start, yaw),
+                    "scene_id": np.array(source.scene_id),
+                }
+            )
+            break
+    if len(samples) < config.samples_per_scene:
+        logger.warning(
+            "scene %s: only %d of %d samples after %d attempts (dropped %s)",
+            source.scene_id,
+            len(samples),
+            config.samples_per_scene,
+            attempts,
+            dict(dropped),
+        )
+    return samples, dropped
+
+
+def _free_start(
+    rng, truth, lo, hi, floor, sampling: SamplingConfig, tries: int = 50
+) -> np.ndarray | None:
+    margin = sampling.start_clearance_m
+    for _ in range(tries):
+        p = rng.uniform(lo + margin, hi - margin)
+        p[2] = floor + rng.uniform(*sampling.altitude_m)
+        if truth.distance(p[None])[0] >= sampling.start_clearance_m:
+            return p
+    return None
+
+
+def _goal_in_view(
+    rng, start, yaw, half_h, half_v, lo, hi, floor, sampling: SamplingConfig
+) -> np.ndarray | None:
+    distance = rng.uniform(*sampling.goal_distance_m)
+    azimuth = yaw + rng.uniform(-half_h, half_h)
+    # The goal's height stays in the altitude band; its elevation angle must stay in view.
+    z = floor + rng.uniform(*sampling.altitude_m)
+    dz = z - start[2]
+    horizontal = math.sqrt(max(distance**2 - dz**2, 0.0))
+    if horizontal < 1e-6 or abs(math.atan2(dz, horizontal)) > half_v:
+        return None
+    goal = np.array(
+        [start[0] + horizontal * math.cos(azimuth), start[1] + horizontal * math.sin(azimuth), z]
+    )
+    if np.any(goal < lo + 0.3) or np.any(goal > hi - 0.3):
+        return None
+    return goal
+
+
+def _start_velocity(rng, yaw: float, sampling: SamplingConfig) -> np.ndarray:
+    speed = rng.uniform(0.0, sampling.v0_max_mps)
+    heading = yaw + rng.uniform(-sampling.v0_max_angle_rad, sampling.v0_max_angle_rad)
+    vz = rng.uniform(-sampling.v0_max_vertical_mps, sampling.v0_max_vertical_mps)
+    return np.array([speed * math.cos(heading), speed * math.sin(heading), vz])
+
+
+def generate_shard(directory: Path, source: SceneSource, config: DatasetConfig) -> ShardRecord:
+    """Generate scene ``source`` into directory: its scene file, its shard and the shard's record.
+
+    The record JSON is written last, so a shard without one is unfinished."""
+    t0 = time.perf_counter()
+    scene = source.load(config.scene)
+    (directory / SCENES_DIR).mkdir(parents=True, exist_ok=True)
+    save_scene(scene, directory / SCENES_DIR / f"{source.scene_id}.json")
+    samples, dropped = generate_samples(scene, source, config)
+    record = write_shard(
+        directory,
+        shard_file(source.index),
+        samples,
+        scene_id=source.scene_id,
+        scene_index=source.index,
+        split=scene_split(config.seed, source.index, config.split),
+        resolution=(config.width, config.height),
+        horizon=config.expert.horizon,
+        compress=config.compress,
+        dropped=dict(dropped),
+    )
+    payload = {
+        "fingerprint": config.content(),
+        "record": record.to_json(),
+        "seconds": time.perf_counter() - t0,
+    }
+    _atomic_write(
+        directory / record_file(source.index), json.dumps(payload, indent=1, sort_keys=True)
+    )
+    return record
+
+
+def _worker_init() -> None:
+    # Each worker owns one core's worth of work: library thread pools would only contend.
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def warm_up(_: int = 0) -> None:
+    """Import the heavy modules in a worker, so benchmarks keep start-up out of the timing."""
+    from trustnav_sim import render, teacher  # noqa: F401
+
+    # Hold the worker briefly, so each warm-up task lands on a different worker.
+    time.sleep(0.5)
+
+
+def _generate_shard_task(directory: str, source: SceneSource, config: DatasetConfig) -> ShardRecord:
+    return generate_shard(Path(directory), source, config)
+
+
+# --- a run: many shards, resumable --------------------------------------------------------------
+
+
+def finished_record(
+    directory: Path, source: SceneSource, config: DatasetConfig
+) -> ShardRecord | None:
+    """The record of a verified, finished shard for ``source``, or None if it must be (re)made.
+
+    A shard written with a different config raises DatasetError: mixing content is never silent."""
+    path = directory / record_file(source.index)
+    if not path.is_file():
+        return None
+    try:
+        payload = json.loads(path.read_text())
+        record = ShardRecord.from_json(payload["record"], str(path))
+        fingerprint = payload["fingerprint"]
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        logger.warning(
+            "regenerating %s: its record is unreadable (%s)", shard_file(source.index), error
+        )
+        return None
+    if fingerprint != config.content():
+        raise DatasetError(
+            f"{path}: written with a different dataset config (seed, resolution, samples per scene or "
+            "generator settings); use a new --out directory"
+        )
+    if record.scene_id != source.scene_id:
+        raise DatasetError(
+            f"{path}: holds scene {record.scene_id!r}, this run expects {source.scene_id!r}"
+        )
+    reason = verify_shard(
+        directory, record, (config.width, config.height), config.expert.horizon, full=True
+    )
+    if reason is not None:
+        logger.warning("regenerating %s: %s", record.file, reason)
+        return None
+    return record
+
+
+def build_manifest(
+    directory: Path, config: DatasetConfig, scene_files: Path | None
+) -> dict[str, Any]:
+    """The manifest over every finished shard record in directory/shards (any job's range)."""
+    records: list[ShardRecord] = []
+    seconds = 0.0
+    for path in sorted((directory / SHARDS_DIR).glob("shard-*.json")):
+        try:
+            payload = json.loads(path.read_text())
+            if payload["fingerprint"] != config.content():
+                raise DatasetError(f"{path}: written with a different dataset config")
+            records.append(ShardRecord.from_json(payload["record"], str(path)))
+            seconds += float(payload.get("seconds", 0.0))
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            logger.warning("leaving %s out of the manifest: %s", path, error)
+    dropped: Counter = Counter()
+    for r in records:
+        dropped.update(r.dropped)
+    per_split = {s: {"scenes": 0, "samples": 0} for s in SPLITS}
+    for r in records:
+        per_split[r.split]["scenes"] += 1
+        per_split[r.split]["samples"] += r.samples
+    return {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "code_version": code_version(),
+        "created_unix_s": time.time(),
+        "seed": config.seed,
+        "resolution": [config.width, config.height],
+        "horizon": config.expert.horizon,
+        "dt_s": config.expert.dt_s,
+        "frames": {
+            "trajectory": "ego: origin at the start, z up, x along the start heading",
+            "T_world_camera": "camera optical (x right, y down, z forward) -> world ENU",
+            "T_world_ego": "ego -> world ENU",
+        },
+        "material_names": {str(k): v for k, v in MATERIAL_NAMES.items()},
+        "config": config.content(),
+        "scene_files": str(scene_files) if scene_files else None,
+        "scene_seeds": {r.scene_id: scene_seed(config.seed, r.scene_index) for r in records},
+        "splits": {s: sorted(r.scene_id for r in records if r.split == s) for s in SPLITS},
+        "shards": [r.to_json() for r in sorted(records, key=lambda r: r.scene_index)],
+        "counts": {
+            "scenes": len(records),
+            "samples": sum(r.samples for r in records),
+            "per_split": per_split,
+            "dropped": {k: dropped.get(k, 0) for k in (*SAMPLING_DROPS, *DROP_REASONS)},
+            "generation_cpu_s": round(seconds, 3),
+        },
+    }
+
+
+def generate_dataset(
+    directory: str | Path,
+    config: DatasetConfig,
+    *,
+    workers: int = 1,
+    scene_files: str | Path | None = None,
+    executor: Executor | None = None,
+    on_shard: Callable[[ShardRecord, bool], None] | None = None,
+) -> dict[str, Any]:
+    """Generate (or resume) the run's shards in ``directory`` and write its manifest.
+
+    Finished shards that verify are kept; others are regenerated. ``on_shard(record, reused)`` is
+    called as each shard is ready (progress). ``executor`` overrides the worker pool (benchmarks
+    warm one up). Returns the manifest."""
+    directory = Path(directory)
+    scene_files = Path(scene_files) if scene_files is not None else None
+    directory.mkdir(parents=True, exist_ok=True)
+    _check_existing_manifest(directory, config)
+    sources = scene_sources(config, scene_files)
+    todo = []
+    for source in sources:
+        record = finished_record(directory, source, config)
+        if record is None:
+            todo.append(source)
+        elif on_shard:
+            on_shard(record, True)
+    if todo:
+        logger.info(
+            "generating %d shard(s), %d already finished", len(todo), len(sources) - len(todo)
+        )
+    if workers <= 1 and executor is None:
+        for source in todo:
+            record = generate_shard(directory, source, config)
+            write_manifest(directory, build_manifest(directory, config, scene_files))
+            if on_shard:
+                on_shard(record, False)
+    elif todo:
+        pool = executor or ProcessPoolExecutor(
+            workers, mp_context=get_context("spawn"), initializer=_worker_init
+        )
+        try:
+            futures = [pool.submit(_generate_shard_task, str(directory), s, config) for s in todo]
+            for future in as_completed(futures):
+                record = future.result()
+                write_manifest(directory, build_manifest(directory, config, scene_files))
+                if on_shard:
+                    on_shard(record, False)
+        finally:
+            if executor is None:
+                pool.shutdown(cancel_futures=True)
+    manifest = build_manifest(directory, config, scene_files)
+    write_manifest(directory, manifest)
+    return manifest
+
+
+def _check_existing_manifest(directory: Path, config: DatasetConfig) -> None:
+    path = directory / MANIFEST_FILE
+    if not path.is_file():
+        return
+    try:
+        existing = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise DatasetError(
+            f"{path}: unreadable ({error}); remove it or use a new --out directory"
+        ) from None
+    if existing.get("config") != config.content():
+        raise DatasetError(
+            f"{path}: this directory holds a dataset generated with a different config; "
+            "resume with the same options or use a new --out directory"
+        )
+
+
+def code_version() -> str:
+    """`git describe --always --dirty` of the source tree, else the package version."""
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "describe", "--always", "--dirty", "--tags"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        )
+        return out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            return f"trustnav-sim {version('trustnav-sim')}"
+        except PackageNotFoundError:
+            return "unknown"
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    return value
