@@ -117,3 +117,79 @@ def tiny_dinov2_dir(tmp_path):
     directory = tmp_path / "dinov2"
     Dinov2Model(config).save_pretrained(directory)
     return directory
+
+
+MATERIAL_NAMES = {0: "none", 1: "diffuse", 2: "glass", 3: "mirror", 4: "glossy", 5: "emitter"}
+
+
+def full_sample(rng: np.random.Generator, scene_id: str, h: int = 72, w: int = 108) -> dict:
+    """A synthetic sample with every dataset field (the non-image ones are placeholders)."""
+    sample = synthetic_sample(rng, h, w)
+    sample["material"] = np.where(sample["material"] == 1, 2, 1).astype(
+        np.uint8
+    )  # glass on diffuse
+    sample.update(
+        depth_true=np.nan_to_num(sample["depth_stereo"], nan=3.0),
+        intrinsics=np.array([50.0, 50.0, w / 2, h / 2]),
+        T_world_camera=np.eye(4),
+        T_world_ego=np.eye(4),
+        v0=np.zeros(3, np.float32),
+        goal=np.ones(3, np.float32),
+        trajectory=np.zeros((4, 3), np.float32),
+        scene_id=np.array(scene_id),
+    )
+    return sample
+
+
+def write_tiny_dataset(
+    directory, scenes: dict[str, int], per_scene: int = 4, h: int = 72, w: int = 108, seed: int = 0
+):
+    """A real trustnav dataset on disk (schema writer): scenes maps split -> number of scenes."""
+    from trustnav_schemas import dataset as ds
+
+    rng = np.random.default_rng(seed)
+    records = []
+    index = 0
+    for split, count in scenes.items():
+        for _ in range(count):
+            scene_id = f"scene{index:03d}"
+            samples = [full_sample(rng, scene_id, h, w) for _ in range(per_scene)]
+            records.append(
+                ds.write_shard(
+                    directory,
+                    f"shards/shard-{index:04d}.npz",
+                    samples,
+                    scene_id=scene_id,
+                    scene_index=index,
+                    split=split,
+                    resolution=(w, h),
+                    horizon=4,
+                    compress=False,
+                )
+            )
+            index += 1
+    ds.write_manifest(
+        directory,
+        {
+            "format": ds.FORMAT_NAME,
+            "format_version": ds.FORMAT_VERSION,
+            "resolution": [w, h],
+            "horizon": 4,
+            "dt_s": 0.1,
+            "material_names": {str(k): v for k, v in MATERIAL_NAMES.items()},
+            "shards": [r.to_json() for r in records],
+        },
+    )
+    return directory
+
+
+@pytest.fixture
+def tiny_dataset(tmp_path):
+    """Three training scenes and one validation scene of four 72x108 samples each."""
+    return write_tiny_dataset(tmp_path / "data", {"train": 3, "val": 1})
+
+
+@pytest.fixture
+def make_sample():
+    """The synthetic_sample factory, for tests that need several samples."""
+    return synthetic_sample

@@ -49,9 +49,13 @@ class LossTerms:
     feat: torch.Tensor | None
 
     def as_floats(self) -> dict[str, float]:
-        out = {"loss": float(self.total), "task": float(self.task), "ssim": float(self.ssim)}
+        out = {
+            "loss": float(self.total.detach()),
+            "task": float(self.task.detach()),
+            "ssim": float(self.ssim.detach()),
+        }
         if self.feat is not None:
-            out["feat"] = float(self.feat)
+            out["feat"] = float(self.feat.detach())
         return out
 
 
