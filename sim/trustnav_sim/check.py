@@ -14,6 +14,7 @@ from trustnav_sim.camera import CameraModel, camera_pose
 from trustnav_sim.materials import MATERIAL_IDS, Material
 from trustnav_sim.render import Renderer
 from trustnav_sim.scene import Scene
+from trustnav_sim.stereo import StereoConfig
 from trustnav_sim.truth import TrueDistanceField
 
 logger = logging.getLogger(__name__)
@@ -174,6 +175,7 @@ def run_check(
     views_per_scene: int = 8,
     seed: int = 0,
     camera: CameraModel | None = None,
+    stereo: StereoConfig | None = None,
     progress=None,
 ) -> dict:
     """Measure every named set of scenes. Returns {"sets": {name: summary}, "all": summary};
@@ -184,7 +186,7 @@ def run_check(
     for set_name, scenes in sets.items():
         samples = per_set.setdefault(set_name, _Samples())
         for scene in scenes:
-            renderer = Renderer(scene, camera)
+            renderer = Renderer(scene, camera, stereo)
             poses = choose_views(scene, TrueDistanceField(scene), views_per_scene, rng)
             if not poses:
                 logger.warning("scene %s: no free camera position found, skipped", scene.name)

@@ -136,6 +136,9 @@ def check_command(
     seed: int = typer.Option(1000, help="First generator seed and the view sampler's seed."),
     width: int = typer.Option(320, help="Image width [px]."),
     height: int = typer.Option(240, help="Image height [px]."),
+    stereo_scale: int = typer.Option(
+        2, help="Horizontal oversampling of the stereo matching images (1 = match at output size)."
+    ),
 ) -> None:
     """Measure stereo against truth per material on generated (and hand-written) scenes.
 
@@ -146,7 +149,12 @@ def check_command(
     from trustnav_sim.camera import CameraModel
     from trustnav_sim.check import run_check
     from trustnav_sim.scene import SceneError, generate_scene, load_scene
+    from trustnav_sim.stereo import StereoConfig
 
+    try:
+        stereo = StereoConfig(scale=stereo_scale)
+    except ValueError as error:
+        _fail(f"--stereo-scale: {error}")
     sets = {}
     if scenes > 0:
         sets["generated"] = (generate_scene(seed + i) for i in range(scenes))
@@ -167,9 +175,11 @@ def check_command(
             views_per_scene=views,
             seed=seed,
             camera=CameraModel(width=width, height=height),
+            stereo=stereo,
             progress=lambda text: status.update(f"done {text}"),
         )
     result["resolution"] = [width, height]
+    result["stereo_scale"] = stereo_scale
     if json_out:
         sys.stdout.write(json.dumps(result) + "\n")
     else:

@@ -212,9 +212,9 @@ class _Geometry:
         return e
 
     def cast(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Rays o, d (3, n) -> t_hit (n,) [units of |d|], triangle (n,) int64 (-1: none),
-        barycentric (2, n)."""
-        rays = np.empty((o.shape[1], 6), np.float32)
+        """Rays o (3, n) or one origin (3, 1), d (3, n) -> t_hit (n,) [units of |d|], triangle
+        (n,) int64 (-1: none), barycentric (2, n)."""
+        rays = np.empty((d.shape[1], 6), np.float32)
         rays[:, :3], rays[:, 3:] = o.T, d.T
         hit = self.raycaster.cast_rays(
             self._o3d.core.Tensor.from_numpy(rays), nthreads=self.threads
@@ -296,7 +296,8 @@ class Renderer:
         return self._shade(o, d, t, tri, bary, budget)
 
     def _shade(self, o, d, t, tri, bary, budget: int) -> np.ndarray:
-        """Radiance (3, n) of cast rays; ``budget`` bounds further reflections/refractions."""
+        """Radiance (3, n) of cast rays o (3, n) or (3, 1), d (3, n); ``budget`` bounds further
+        reflections and refractions."""
         g = self._geometry
         out = np.zeros((3, len(t)), np.float32)
         mat = g.material_of(tri)
@@ -308,7 +309,8 @@ class Renderer:
             return np.flatnonzero(mask)
 
         def points(k: np.ndarray) -> np.ndarray:
-            return np.take(o, k, axis=1) + np.take(d, k, axis=1) * t[k]
+            origin = o if o.shape[1] == 1 else np.take(o, k, axis=1)
+            return origin + np.take(d, k, axis=1) * t[k]
 
         opaque = select(Material.DIFFUSE, Material.GLOSSY)
         if len(opaque):
@@ -390,8 +392,10 @@ class Renderer:
 
     def _primary(self, T_world_camera: np.ndarray, budget: int = 3):
         """Render one matching-resolution view: radiance (3, H, sW) and its primary cast."""
-        d = T_world_camera[:3, :3].astype(np.float32) @ self._match_unit
-        o = np.repeat(T_world_camera[:3, 3].astype(np.float32)[:, None], d.shape[1], axis=1)
+        rot, u = T_world_camera[:3, :3].astype(np.float32), self._match_unit
+        # Elementwise rather than a BLAS product: no thread pool to contend with in workers.
+        d = rot[:, 0:1] * u[0] + rot[:, 1:2] * u[1] + rot[:, 2:3] * u[2]
+        o = T_world_camera[:3, 3].astype(np.float32)[:, None]  # one origin for every ray
         t, tri, bary = self._geometry.cast(o, d)
         rad = self._shade(o, d, t, tri, bary, budget)
         w, h = self._match_size
