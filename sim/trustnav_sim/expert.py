@@ -18,9 +18,13 @@ from skimage.graph import MCP_Geometric
 from trustnav_schemas.concepts import TAU_HARD
 from trustnav_sim.quadrotor import Quadrotor, QuadrotorParams, QuadrotorState, TrackingTarget
 from trustnav_sim.quadrotor import roll_pitch_yaw_to_quaternion as _rpy_quaternion
+from trustnav_sim.scene import Scene
 from trustnav_sim.truth import TrueDistanceField
 
 logger = logging.getLogger(__name__)
+
+#: Beyond this distance [m] the cost volume does not need exact clearance (the cost is flat there).
+CLEARANCE_HORIZON_M = 2.0
 
 #: Reasons a start/goal pair is dropped; the dataset counts each.
 DROP_REASONS = ("start_blocked", "goal_blocked", "no_path", "unsafe_flight")
@@ -53,6 +57,9 @@ class ExpertConfig:
     cruise_speed_mps: float = 1.5
     max_accel_mps2: float = 1.5  # speed-profile acceleration along the path
     control_dt_s: float = 0.02  # setpoint rate of the flown reference
+    # The expert's vehicle integrates at 100 Hz: waypoints differ from 200 Hz by < 1 cm, at half
+    # the cost (the simulated vehicle keeps QuadrotorParams' default rate).
+    physics_rate_hz: float = 100.0
     smoothing_m: float = 0.6  # moving-average window on the shortcut path
 
     def __post_init__(self) -> None:
@@ -68,6 +75,7 @@ class ExpertConfig:
             "cruise_speed_mps",
             "max_accel_mps2",
             "control_dt_s",
+            "physics_rate_hz",
         )
         for name in positive:
             value = getattr(self, name)
@@ -176,7 +184,11 @@ class ExpertPlanner:
         self.truth = truth
         self.config = config or ExpertConfig()
         floor_z = float(truth.scene.bounds_array[0, 2])
-        self.vehicle = vehicle or QuadrotorParams(radius_m=self.config.radius_m, floor_z_m=floor_z)
+        self.vehicle = vehicle or QuadrotorParams(
+            radius_m=self.config.radius_m,
+            floor_z_m=floor_z,
+            physics_rate_hz=self.config.physics_rate_hz,
+        )
 
     def plan(
         self,
@@ -245,7 +257,7 @@ class ExpertPlanner:
     ) -> np.ndarray:
         """min(true signed distance, distance to the nearest virtual obstacle) per voxel [m]."""
         res = self.config.resolution_m
-        clearance = self.truth.grid(origin, res, shape).astype(np.float64)
+        clearance = box_grid_distance(self.truth.scene, origin, res, shape, CLEARANCE_HORIZON_M)
         if virtual is not None and len(virtual):
             idx = np.round((np.asarray(virtual) - origin) / res).astype(int)
             inside = np.all((idx >= 0) & (idx < np.array(shape)), axis=1)
@@ -332,19 +344,15 @@ class ExpertPlanner:
         s = 0.0
         per_waypoint = round(cfg.dt_s / cfg.control_dt_s)
         n_steps = (cfg.horizon - 1) * per_waypoint
-        positions = [quad.state.position]
-        velocities = [quad.state.velocity]
-        flown = [quad.state.position]
+        positions, velocities = [quad.position], [quad.velocity]
+        flown = [quad.position]
         for k in range(1, n_steps + 1):
             # Trapezoidal speed profile: accelerate to cruise, brake to stop at the goal.
             stop_speed = math.sqrt(max(2.0 * cfg.max_accel_mps2 * (length - s), 0.0))
             target_speed = min(cfg.cruise_speed_mps, stop_speed)
-            accel = float(
-                np.clip(
-                    (target_speed - speed) / cfg.control_dt_s,
-                    -cfg.max_accel_mps2,
-                    cfg.max_accel_mps2,
-                )
+            accel = min(
+                max((target_speed - speed) / cfg.control_dt_s, -cfg.max_accel_mps2),
+                cfg.max_accel_mps2,
             )
             speed = max(speed + accel * cfg.control_dt_s, 0.0)
             s = min(s + speed * cfg.control_dt_s, length)
@@ -352,11 +360,11 @@ class ExpertPlanner:
             target = TrackingTarget(
                 position=point, velocity=speed * tangent, acceleration=accel * tangent, yaw=yaw
             )
-            state = quad.step(cfg.control_dt_s, target)
-            flown.append(state.position)
+            quad.advance(cfg.control_dt_s, target)
+            flown.append(quad.position)
             if k % per_waypoint == 0:
-                positions.append(state.position)
-                velocities.append(state.velocity)
+                positions.append(flown[-1])
+                velocities.append(quad.velocity)
         flown_clearance = float(self.truth.distance(np.asarray(flown)).min())
         if flown_clearance < cfg.radius_m:
             return ExpertFailure(
@@ -365,6 +373,51 @@ class ExpertPlanner:
         return ExpertTrajectory(
             np.asarray(positions), np.asarray(velocities), path, flown_clearance
         )
+
+
+def box_grid_distance(
+    scene: Scene,
+    origin: np.ndarray,
+    resolution: float,
+    shape: tuple[int, int, int],
+    horizon_m: float,
+) -> np.ndarray:
+    """Signed distance [m] to the room faces and boxes at voxel centres origin + index * resolution,
+    float64 (nx, ny, nz), exact up to ``horizon_m`` (farther values are >= horizon_m).
+
+    The same box distance as TrueDistanceField, evaluated box by box over a regular grid (the xy
+    part once per box, z broadcast), which is an order of magnitude faster than point queries
+    for the cost volume; the flown trajectory is still checked with TrueDistanceField."""
+    axes = [origin[k] + np.arange(shape[k]) * resolution for k in range(3)]
+    x, y, z = axes[0][:, None], axes[1][None, :], axes[2]
+    lo, hi = scene.bounds_array
+    room_xy = np.minimum(np.minimum(x - lo[0], hi[0] - x), np.minimum(y - lo[1], hi[1] - y))
+    distance = np.minimum(room_xy[:, :, None], np.minimum(z - lo[2], hi[2] - z)[None, None, :])
+    region_lo, region_hi = origin, origin + (np.asarray(shape) - 1) * resolution
+    for box in scene.boxes:
+        c, s = math.cos(box.yaw), math.sin(box.yaw)
+        half = np.asarray(box.size) / 2
+        extent = np.array(
+            [abs(c) * half[0] + abs(s) * half[1], abs(s) * half[0] + abs(c) * half[1], half[2]]
+        )
+        gap = np.maximum(
+            np.maximum(
+                np.asarray(box.center) - extent - region_hi,
+                region_lo - np.asarray(box.center) - extent,
+            ),
+            0.0,
+        )
+        if np.linalg.norm(gap) > horizon_m:
+            continue
+        dx, dy = x - box.center[0], y - box.center[1]
+        qx = np.abs(c * dx + s * dy) - half[0]
+        qy = np.abs(-s * dx + c * dy) - half[1]
+        qz = np.abs(z - box.center[2]) - half[2]
+        outside_xy = np.maximum(qx, 0.0) ** 2 + np.maximum(qy, 0.0) ** 2
+        outside = np.sqrt(outside_xy[:, :, None] + (np.maximum(qz, 0.0) ** 2)[None, None, :])
+        inside = np.minimum(np.maximum(np.maximum(qx, qy)[:, :, None], qz[None, None, :]), 0.0)
+        np.minimum(distance, outside + inside, out=distance)
+    return distance
 
 
 def _resample(path: np.ndarray, spacing: float) -> np.ndarray:

@@ -166,12 +166,20 @@ class TrackingTarget:
     acceleration: np.ndarray | None = None
     yaw: float | None = None
     yaw_rate: float | None = None
+    # Float tuples of the vectors, made once: the controller reads them at every physics step.
+    _floats: tuple = field(init=False, repr=False, compare=False, default=())
 
     def __post_init__(self) -> None:
+        floats = []
         for name in ("position", "velocity", "acceleration"):
             value = getattr(self, name)
             if value is not None:
-                object.__setattr__(self, name, _vector3(value, f"TrackingTarget.{name}"))
+                value = _vector3(value, f"TrackingTarget.{name}")
+                object.__setattr__(self, name, value)
+                floats.append(tuple(float(x) for x in value))
+            else:
+                floats.append(None)
+        object.__setattr__(self, "_floats", tuple(floats))
         for name in ("yaw", "yaw_rate"):
             value = getattr(self, name)
             if value is not None and not math.isfinite(value):
@@ -249,15 +257,29 @@ class Quadrotor:
             time_s=self._time,
         )
 
+    @property
+    def position(self) -> np.ndarray:
+        """[m] (3,) world ENU, without building a whole state."""
+        return np.array(self._position)
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """[m/s] (3,) world ENU, without building a whole state."""
+        return np.array(self._velocity)
+
     def step(self, dt: float, target: TrackingTarget | None) -> QuadrotorState:
         """Advance by dt [s] (> 0) tracking ``target`` (None: motors idle). Returns the new state."""
+        self.advance(dt, target)
+        return self.state
+
+    def advance(self, dt: float, target: TrackingTarget | None) -> None:
+        """``step`` without building the returned state (for hot loops)."""
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"Quadrotor.step: dt must be a finite number > 0, got {dt!r}")
         n_sub = max(1, math.ceil(dt * self.params.physics_rate_hz - 1e-9))
         sub_dt = dt / n_sub
         for _ in range(n_sub):
             self._substep(sub_dt, target)
-        return self.state
 
     def _substep(self, dt: float, target: TrackingTarget | None) -> None:
         p = self.params
@@ -311,17 +333,18 @@ def _thrust_command(
     p: QuadrotorParams, position: Sequence[float], velocity: Sequence[float], target: TrackingTarget
 ) -> tuple[float, float, float]:
     """World thrust vector [N] for the cascaded P-P loops, gravity and drag cancelled, limited."""
-    vref = [0.0, 0.0, 0.0] if target.velocity is None else [float(x) for x in target.velocity]
-    if target.position is not None:
+    target_position, target_velocity, target_acceleration = target._floats
+    vref = [0.0, 0.0, 0.0] if target_velocity is None else list(target_velocity)
+    if target_position is not None:
         for k in range(3):
-            vref[k] += p.position_gain * (float(target.position[k]) - position[k])
+            vref[k] += p.position_gain * (target_position[k] - position[k])
     h = math.hypot(vref[0], vref[1])
     if h > p.max_speed_mps:
         vref[0], vref[1] = vref[0] * p.max_speed_mps / h, vref[1] * p.max_speed_mps / h
     vref[2] = min(max(vref[2], -p.max_climb_mps), p.max_climb_mps)
     accel = [p.velocity_gain * (vref[k] - velocity[k]) for k in range(3)]
-    if target.acceleration is not None:
-        accel = [accel[k] + float(target.acceleration[k]) for k in range(3)]
+    if target_acceleration is not None:
+        accel = [accel[k] + target_acceleration[k] for k in range(3)]
     accel[2] += GRAVITY
     drag = p.drag_linear + p.drag_quadratic * math.sqrt(sum(x * x for x in velocity))
     thrust = [p.mass_kg * accel[k] + drag * velocity[k] for k in range(3)]

@@ -12,6 +12,7 @@ from trustnav_sim.expert import (
     ExpertFailure,
     ExpertPlanner,
     ExpertTrajectory,
+    box_grid_distance,
     ego_pose,
     virtual_obstacles,
     world_to_ego,
@@ -137,3 +138,17 @@ def test_bad_config_is_rejected_with_the_field_name():
         ExpertConfig(horizon=0)
     with pytest.raises(ValueError, match="control_dt_s"):
         ExpertConfig(dt_s=0.1, control_dt_s=0.03)
+
+
+def test_grid_distance_matches_brute_force_within_its_horizon():
+    rotated = Box(center=(6.0, 3.0, 1.0), size=(1.0, 0.4, 2.0), yaw=0.7, material=Material.MIRROR)
+    scene = _scene([GLASS_WALL, rotated])
+    origin, shape = np.array([3.0, 1.0, 0.3]), (30, 25, 12)
+    grid = box_grid_distance(scene, origin, 0.15, shape, horizon_m=1.0)
+    axes = [origin[k] + np.arange(shape[k]) * 0.15 for k in range(3)]
+    points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    exact = _brute_force_distance(scene, points).reshape(shape)
+    near = exact < 1.0
+    assert np.abs(grid - exact)[near].max() < 1e-9
+    assert np.all(grid[~near] >= 1.0 - 1e-9)
+    assert (grid < 0).any()  # voxels inside the mirror are negative
