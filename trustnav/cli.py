@@ -417,6 +417,14 @@ def bench_bus(
         )
 
 
+def _register_recording() -> None:
+    from trustnav.recording import cli as recording
+
+    app.add_typer(recording.record_app, name="record")
+    app.command("replay")(recording.replay)
+    app.command("dashboard")(recording.dashboard)
+
+
 def _register_plugins() -> None:
     for group, target in (
         (plugins.GROUP_TRAIN, train_app),
@@ -433,6 +441,7 @@ def _register_plugins() -> None:
             _register(app, plugin, f"{plugin.name} commands")
 
 
+_register_recording()
 _register_plugins()
 
 

@@ -1,0 +1,1 @@
+"""Recording, replay and live viewing of the bus: MCAP files and Foxglove types."""
