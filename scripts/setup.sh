@@ -63,7 +63,11 @@ fi
 extras=""
 ((dev)) && extras="[dev]"
 echo "setup: installing trustnav packages${extras:+ with dev tools}"
-"${pip[@]}" -e schemas -e services/vehicle_gateway -e services/mapping -e services/reliability \
-  -e services/planner -e sim -e ".${extras}" 2> >(grep -v -e '^\s*$' -e 'WheelFile' -e '!!' >&2)
+# setuptools' editable-install warnings are noise here; the log is shown when pip fails.
+if ! "${pip[@]}" -e schemas -e services/vehicle_gateway -e services/mapping -e services/reliability \
+  -e services/planner -e sim -e ".${extras}" 2>.venv/setup-pip.log; then
+  cat .venv/setup-pip.log >&2
+  exit 1
+fi
 echo "$want" > "$stamp"
 echo "setup: done (.venv/bin/trustnav --help)"
