@@ -24,10 +24,12 @@ def test_ray_strides_keep_neighbouring_samples_under_a_voxel_apart():
     config = MappingConfig()
     focal = intrinsics_for(640, 480)[0]
     depths = config.virtual_depths()
-    strides = ray_strides(config, depths, focal)
-    lateral = strides * depths / focal
-    assert np.all((lateral < config.resolution_m) | (strides == 1))
-    assert strides[0] > strides[-1]  # near the camera far fewer rays are needed
+    base = config.stride_for(focal, focal)
+    assert base * config.far_m / focal < config.resolution_m
+    strides = ray_strides(config, depths, focal, base)
+    lateral = base * strides * depths / focal
+    assert np.all(lateral < config.resolution_m)
+    assert strides[0] > strides[-1] == 1  # near the camera far fewer rays are needed
 
 
 def test_two_stages_split_pixels_by_thresholds():

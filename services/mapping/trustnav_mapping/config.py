@@ -37,11 +37,16 @@ class MappingConfig(BaseModel):
     far_m: float = Field(
         5.0, gt=0.0, description="depth beyond this is not a hit; rays carve up to it [m]"
     )
+    max_depth_m: float = Field(
+        20.0,
+        gt=0.0,
+        description="readings beyond this are garbage, not free space to far_m: ignored [m]",
+    )
     pixel_stride: int = Field(
         0,
         ge=0,
-        description="use every n-th pixel in u and v; 0 = automatic, the widest stride whose ray "
-        "spacing at far_m stays within one voxel",
+        description="read every n-th pixel in u and v; 0 = automatic, the widest stride whose "
+        "rays stay under 0.9 voxel apart at far_m",
     )
 
     # --- reliability stages (paper: tau_h = 0.3, tau_s = 0.6) ------------------------------
@@ -90,8 +95,11 @@ class MappingConfig(BaseModel):
             raise ValueError(
                 f"world_extent_m {self.world_extent_m} must contain local_extent_m {self.local_extent_m}"
             )
-        if not self.near_m < self.far_m:
-            raise ValueError(f"near_m ({self.near_m}) must be below far_m ({self.far_m})")
+        if not self.near_m < self.far_m <= self.max_depth_m:
+            raise ValueError(
+                f"need near_m < far_m <= max_depth_m, got {self.near_m}, {self.far_m}, "
+                f"{self.max_depth_m}"
+            )
         if not self.tau_hard < self.tau_soft:
             raise ValueError(f"tau_hard ({self.tau_hard}) must be below tau_soft ({self.tau_soft})")
         if self.virtual_step_m > res + 1e-9:
@@ -125,10 +133,10 @@ class MappingConfig(BaseModel):
 
     def stride_for(self, fx: float, fy: float) -> int:
         """Pixel stride for a camera: the configured one, or the widest whose neighbouring rays
-        are at most one voxel apart at far_m (more would leave holes; fewer only repeats work)."""
+        are under 0.9 voxel apart at far_m (wider would leave holes; narrower only repeats work)."""
         if self.pixel_stride:
             return self.pixel_stride
-        return max(1, math.floor(self.resolution_m * min(fx, fy) / self.far_m))
+        return max(1, math.floor(0.9 * self.resolution_m * min(fx, fy) / self.far_m))
 
 
 def _shape(extent: Extent, res: float) -> tuple[int, int, int]:

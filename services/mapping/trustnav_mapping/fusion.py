@@ -16,33 +16,47 @@ from trustnav_mapping.observation import Observation
 log = logging.getLogger(__name__)
 
 NEVER = np.float32(-np.inf)
+#: a cell nothing is known about: hard and soft log-odds 0, never seen
+UNKNOWN = np.array([0.0, 0.0, NEVER], dtype=np.float32)
 
 
 class FusedMap:
     """A world grid of config.world_shape voxels that rolls with the vehicle.
 
     Cell [i, j, k] is world voxel ``origin_index + (i, j, k)``; world voxel n spans
-    [n * res, (n + 1) * res) on each axis. Arrays (all (X, Y, Z) float32): ``hard`` and ``soft``
-    log-odds (0 = unknown), ``last_seen`` seconds since the first frame (-inf = never, or
-    forgotten).
+    [n * res, (n + 1) * res) on each axis. ``cells`` is float32 (X, Y, Z, 3): hard log-odds, soft
+    log-odds (0 = unknown) and the time last seen [s since the first frame] (-inf = never, or
+    forgotten), side by side so that one random access per voxel reads or writes all three.
     """
 
     def __init__(self, config: MappingConfig) -> None:
         self.config = config
         self.shape = np.array(config.world_shape, dtype=np.int64)
-        self.hard = np.zeros(config.world_shape, dtype=np.float32)
-        self.soft = np.zeros(config.world_shape, dtype=np.float32)
-        self.last_seen = np.full(config.world_shape, NEVER, dtype=np.float32)
+        self.cells = np.empty((*config.world_shape, 3), dtype=np.float32)
+        self.cells[:] = UNKNOWN
         self.origin_index: np.ndarray | None = None
-        self._delta_hard = np.zeros(self.hard.size, dtype=np.float32)
-        self._delta_soft = np.zeros(self.hard.size, dtype=np.float32)
+        # Padded to whole 8-byte words for _nonzero_bytes.
+        self._evidence = np.zeros(-(-self.cells[..., 0].size // 8) * 8, dtype=np.uint8)
         self._last_decay_s = -np.inf
+
+    @property
+    def hard(self) -> np.ndarray:
+        """float32 (X, Y, Z) hard-layer log-odds (a view)."""
+        return self.cells[..., 0]
+
+    @property
+    def soft(self) -> np.ndarray:
+        """float32 (X, Y, Z) soft-layer log-odds (a view)."""
+        return self.cells[..., 1]
+
+    @property
+    def last_seen(self) -> np.ndarray:
+        """float32 (X, Y, Z) time last observed [s since the first frame], -inf never (a view)."""
+        return self.cells[..., 2]
 
     def reset(self) -> None:
         """Forget everything (after a relocalisation the old map is in the wrong frame)."""
-        self.hard[:] = 0.0
-        self.soft[:] = 0.0
-        self.last_seen[:] = NEVER
+        self.cells[:] = UNKNOWN
         self.origin_index = None
 
     def ensure_contains(self, lo: np.ndarray, size: np.ndarray) -> None:
@@ -60,50 +74,67 @@ class FusedMap:
             return
         shift = new_origin - self.origin_index
         log.debug("recentring world grid by %s voxels", shift.tolist())
-        for name in ("hard", "soft", "last_seen"):
-            old = getattr(self, name)
-            new = np.full_like(old, NEVER if name == "last_seen" else 0.0)
-            src = tuple(
-                slice(max(s, 0), min(n, n + s)) for s, n in zip(shift, self.shape, strict=True)
-            )
-            dst = tuple(
-                slice(max(-s, 0), min(n, n - s)) for s, n in zip(shift, self.shape, strict=True)
-            )
-            new[dst] = old[src]
-            setattr(self, name, new)
+        new = np.empty_like(self.cells)
+        new[:] = UNKNOWN
+        src = tuple(slice(max(s, 0), min(n, n + s)) for s, n in zip(shift, self.shape, strict=True))
+        dst = tuple(
+            slice(max(-s, 0), min(n, n - s)) for s, n in zip(shift, self.shape, strict=True)
+        )
+        new[dst] = self.cells[src]
+        self.cells = new
         self.origin_index = new_origin
 
     def flat_index(self, points: np.ndarray) -> np.ndarray:
-        """int64 flat indices of the cells holding float (N, 3) world points [m]; points outside
-        the grid are dropped."""
+        """int64 flat indices of the cells holding float (N, 3) world points [m], -1 for points
+        outside the grid."""
         if self.origin_index is None or len(points) == 0:
-            return np.zeros(0, dtype=np.int64)
-        idx = np.floor(points * np.float32(1.0 / self.config.resolution_m)).astype(np.int64)
-        idx -= self.origin_index
-        inside = np.all((idx >= 0) & (idx < self.shape), axis=1)
-        idx = idx[inside]
-        return np.ravel_multi_index((idx[:, 0], idx[:, 1], idx[:, 2]), tuple(self.shape))
+            return np.full(len(points), -1, dtype=np.int64)
+        q = points.astype(np.float32, copy=False) * np.float32(1.0 / self.config.resolution_m)
+        q -= self.origin_index.astype(np.float32)
+        nx, ny, nz = (int(n) for n in self.shape)
+        x, y, z = q[:, 0], q[:, 1], q[:, 2]
+        inside = (x >= 0) & (x < nx) & (y >= 0) & (y < ny) & (z >= 0) & (z < nz)
+        # Truncation is floor for the non-negative coordinates that are kept.
+        i = q.astype(np.int64)
+        flat = (i[:, 0] * ny + i[:, 1]) * nz + i[:, 2]
+        flat[~inside] = -1
+        return flat
 
     def integrate(self, obs: Observation, stamp_s: float) -> None:
-        """Fold one frame in. Each touched voxel changes once: a depth hit wins over a virtual hit,
-        which wins over a free-space miss, so a frame never clears what it also sees as solid."""
+        """Fold one frame in. Each touched voxel takes the frame's strongest evidence about it, once:
+        a depth hit, else a virtual hard hit, else a soft hit, else a free-space miss; so a frame
+        never clears what it also sees as solid, and a voxel crossed by many rays moves once."""
         c = self.config
-        free = self.flat_index(obs.free_points)
-        depth = self.flat_index(obs.depth_points)
-        virtual = self.flat_index(obs.virtual_hard)
-        soft = self.flat_index(obs.virtual_soft)
-        dh, ds = self._delta_hard, self._delta_soft
-        dh[free] = -c.log_odds_miss
-        ds[free] = -c.log_odds_miss
-        dh[virtual] = c.log_odds_hit * c.weight_virtual
-        dh[depth] = c.log_odds_hit * c.weight_depth
-        ds[soft] = c.log_odds_hit * c.weight_soft
-        touched = np.concatenate([free, depth, virtual, soft])
-        for grid, delta in ((self.hard, dh), (self.soft, ds)):
-            flat = grid.reshape(-1)
-            flat[touched] = np.clip(flat[touched] + delta[touched], c.log_odds_min, c.log_odds_max)
-            delta[touched] = 0.0
-        self.last_seen.reshape(-1)[touched] = stamp_s
+        evidence = self._evidence
+        # Later writes win: the order of the clouds is the order of precedence.
+        for code, cloud in enumerate(
+            (obs.free_points, obs.virtual_soft, obs.virtual_hard, obs.depth_points), start=1
+        ):
+            flat = self.flat_index(cloud)
+            evidence[flat[flat >= 0]] = code
+        touched = _nonzero_bytes(evidence)  # unique and sorted: the updates below run in order
+        # Log-odds change (hard, soft) per evidence code 0..4.
+        table = np.array(
+            [
+                [0.0, 0.0],
+                [-c.log_odds_miss, -c.log_odds_miss],
+                [0.0, c.log_odds_hit * c.weight_soft],
+                [c.log_odds_hit * c.weight_virtual, 0.0],
+                [c.log_odds_hit * c.weight_depth, 0.0],
+            ],
+            dtype=np.float32,
+        )
+        cells = self.cells.reshape(-1, 3)
+        current = np.take(cells, touched, axis=0)
+        np.clip(
+            current[:, :2] + table[evidence[touched]],
+            c.log_odds_min,
+            c.log_odds_max,
+            out=current[:, :2],
+        )
+        current[:, 2] = stamp_s
+        cells[touched] = current
+        evidence[touched] = 0
         self.decay(stamp_s)
 
     def decay(self, now_s: float) -> None:
@@ -114,9 +145,7 @@ class FusedMap:
             return
         self._last_decay_s = now_s
         stale = self.last_seen < np.float32(now_s - c.decay_s)
-        self.hard[stale] = 0.0
-        self.soft[stale] = 0.0
-        self.last_seen[stale] = NEVER
+        self.cells[stale] = UNKNOWN
 
     def window(self, lo: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Occupancy of world voxels [lo, lo + size): (hard, soft, observed), bool (nx, ny, nz).
@@ -124,6 +153,14 @@ class FusedMap:
         if self.origin_index is None:
             raise RuntimeError("the map holds no frame yet")
         rel = np.asarray(lo, dtype=np.int64) - self.origin_index
-        sl = tuple(slice(int(r), int(r + n)) for r, n in zip(rel, size, strict=True))
+        block = self.cells[tuple(slice(int(r), int(r + n)) for r, n in zip(rel, size, strict=True))]
         thr = np.float32(self.config.occupied_above)
-        return self.hard[sl] > thr, self.soft[sl] > thr, self.last_seen[sl] > NEVER
+        return block[..., 0] > thr, block[..., 1] > thr, block[..., 2] > NEVER
+
+
+def _nonzero_bytes(codes: np.ndarray) -> np.ndarray:
+    """Sorted indices of the non-zero entries of a uint8 array whose length is a multiple of 8:
+    scans it as 64-bit words first, about 8x faster than np.flatnonzero on a sparse array."""
+    words = np.flatnonzero(codes.view(np.uint64))
+    offsets = np.nonzero(codes.reshape(-1, 8)[words])
+    return words[offsets[0]] * 8 + offsets[1]

@@ -67,10 +67,11 @@ def observe(
     (depth only: every pixel is trusted). clear_free_space: False adds obstacles only (used when a
     frame's reliability map is missing while the service otherwise has them).
 
-    Depth points use every config.stride_for()-th pixel. Points along rays (virtual obstacles and
-    free space) are placed at the depths config.virtual_depths() gives, and at each depth t only
-    every floor(0.9 voxel * f / t)-th pixel is used: neighbouring samples stay under a voxel apart
-    in every direction, so no voxel in the frustum is skipped and none is sampled needlessly often.
+    Everything is read at every config.stride_for()-th pixel (rays under a voxel apart at far_m).
+    Points along rays (virtual obstacles and free space) are placed at the depths
+    config.virtual_depths() gives, and at each depth t only every ray_strides()-th of those pixels
+    is used: neighbouring samples stay under a voxel apart in every direction, so no voxel in the
+    frustum is skipped and none is sampled needlessly often.
     """
     depth = np.asarray(depth)
     if depth.ndim != 2 or depth.shape[0] < 2 or depth.shape[1] < 2:
@@ -80,39 +81,38 @@ def observe(
     intrinsics = check_intrinsics(intrinsics)
     T = check_pose(T_world_camera)
     m = None if reliability is None else reliability_as_float(reliability, depth.shape)
-    depth = depth.astype(np.float32, copy=False)
 
-    rays = world_rays(intrinsics, depth.shape, T[:3, :3])
+    base = config.stride_for(intrinsics[0], intrinsics[1])
+    d = subsample(depth, base).astype(np.float32)
+    rays = world_rays(intrinsics, depth.shape, T[:3, :3], base)
     origin = T[:3, 3].astype(np.float32)
     with np.errstate(invalid="ignore"):
-        finite = np.isfinite(depth) & (depth > 0)
+        finite = np.isfinite(d) & (d > 0) & (d <= config.max_depth_m)
     if m is None:
-        hard = soft = np.zeros(depth.shape, dtype=bool)
-        reliable = np.ones(depth.shape, dtype=bool)
+        hard = soft = np.zeros(d.shape, dtype=bool)
+        reliable = np.ones(d.shape, dtype=bool)
     else:
-        hard = m <= config.tau_hard
-        soft = (m > config.tau_hard) & (m <= config.tau_soft)
-        reliable = m > config.tau_soft
+        ms = subsample(m, base)
+        hard = ms <= config.tau_hard
+        soft = (ms > config.tau_hard) & (ms <= config.tau_soft)
+        reliable = ms > config.tau_soft
 
-    stride = config.stride_for(intrinsics[0], intrinsics[1])
-    d = subsample(depth, stride)
     hit = valid_depth(d, config.near_m, config.far_m)
-    depth_points = origin + subsample(rays, stride)[hit] * d[hit][:, None]
+    depth_points = origin + rays[hit] * d[hit][:, None]
 
-    focal = min(intrinsics[0], intrinsics[1])
     depths = config.virtual_depths()
-    empty = np.zeros((0, 3), dtype=np.float32)
-    free = empty
+    strides = ray_strides(config, depths, min(intrinsics[0], intrinsics[1]), base)
+    free = np.zeros((0, 3), dtype=np.float32)
     if clear_free_space:
         carve = reliable & finite
         # Carve up to a margin short of the surface, or to far_m for longer readings.
-        limit = np.where(carve, np.minimum(depth - config.surface_margin_m, config.far_m), -np.inf)
-        free = _along_rays(config, rays, carve, depths, focal, origin, limit.astype(np.float32))
+        limit = np.where(carve, np.minimum(d - config.surface_margin_m, config.far_m), -np.inf)
+        free = _along_rays(rays, carve, depths, strides, origin, limit.astype(np.float32))
     return Observation(
         camera_position=origin,
         depth_points=depth_points.astype(np.float32, copy=False),
-        virtual_hard=_along_rays(config, rays, hard, depths, focal, origin),
-        virtual_soft=_along_rays(config, rays, soft, depths, focal, origin),
+        virtual_hard=_along_rays(rays, hard, depths, strides, origin),
+        virtual_soft=_along_rays(rays, soft, depths, strides, origin),
         free_points=free,
         pixel_counts={
             "hard": int(hard.sum()),
@@ -123,36 +123,41 @@ def observe(
     )
 
 
-def world_rays(intrinsics: Intrinsics, shape: tuple[int, int], R: np.ndarray) -> np.ndarray:
-    """World-frame direction of every pixel, scaled so that its camera z is 1: float32 (H, W, 3).
-    origin + ray * depth is the pixel's world point. Built separably (x depends on u only, y on v
-    only), which is much cheaper than rotating H * W vectors."""
+def world_rays(
+    intrinsics: Intrinsics, shape: tuple[int, int], R: np.ndarray, stride: int = 1
+) -> np.ndarray:
+    """World-frame direction of the pixels subsample(image, stride) keeps, scaled so that their
+    camera z is 1: float32 (h, w, 3); origin + ray * depth is the pixel's world point. Built
+    separably (x depends on u only, y on v only), much cheaper than rotating every vector."""
     fx, fy, cx, cy = intrinsics
     height, width = shape
-    xn = (np.arange(width, dtype=np.float32) - np.float32(cx)) / np.float32(fx)
-    yn = (np.arange(height, dtype=np.float32) - np.float32(cy)) / np.float32(fy)
+    o = stride // 2 if stride > 1 else 0
+    xn = (np.arange(o, width, stride, dtype=np.float32) - np.float32(cx)) / np.float32(fx)
+    yn = (np.arange(o, height, stride, dtype=np.float32) - np.float32(cy)) / np.float32(fy)
     R = R.astype(np.float32)
     return xn[None, :, None] * R[:, 0] + yn[:, None, None] * R[:, 1] + R[:, 2]
 
 
-def ray_strides(config: MappingConfig, depths: np.ndarray, focal: float) -> np.ndarray:
-    """int (D,) pixel stride at each depth so that neighbouring rays are < 0.9 voxel apart there."""
-    return np.maximum(1, np.floor(0.9 * config.resolution_m * focal / depths)).astype(np.int64)
+def ray_strides(
+    config: MappingConfig, depths: np.ndarray, focal: float, base: int = 1
+) -> np.ndarray:
+    """int (D,) stride, in pixels of an image already thinned by ``base``, at each depth so that
+    neighbouring rays are under 0.9 voxel apart there."""
+    pixels = np.floor(0.9 * config.resolution_m * focal / depths)
+    return np.maximum(1, pixels // base).astype(np.int64)
 
 
 def _along_rays(
-    config: MappingConfig,
     rays: np.ndarray,
     select: np.ndarray,
     depths: np.ndarray,
-    focal: float,
+    strides: np.ndarray,
     origin: np.ndarray,
     limit: np.ndarray | None = None,
 ) -> np.ndarray:
-    """World points at each depth t along the rays of the selected pixels, thinned to the stride
-    of that depth; with ``limit`` (H, W) only where t <= limit. Returns float32 (N, 3)."""
+    """World points at each depth t along the rays (h, w, 3) of the selected pixels (h, w), thinned
+    to the stride of that depth; with ``limit`` (h, w) only where t <= limit. float32 (N, 3)."""
     chunks = []
-    strides = ray_strides(config, depths, focal)
     if select.any():
         for s in np.unique(strides):
             t = depths[strides == s]

@@ -15,11 +15,13 @@ from trustnav_mapping.projection import Intrinsics, pixel_rays
 
 @dataclass(frozen=True)
 class Box:
-    """Axis-aligned box [lo, hi] in world metres; glass boxes are invisible to depth."""
+    """Axis-aligned box [lo, hi] in world metres. Glass is invisible to depth and has reliability 0;
+    glossy boxes are seen by depth but only half trusted (reliability 0.5: the soft layer)."""
 
     lo: tuple[float, float, float]
     hi: tuple[float, float, float]
     glass: bool = False
+    glossy: bool = False
 
 
 @dataclass(frozen=True)
@@ -28,7 +30,8 @@ class BoxWorld:
 
     @staticmethod
     def room(size: tuple[float, float, float] = (10.0, 10.0, 4.0), wall: float = 0.2) -> BoxWorld:
-        """A closed room [0, size] (floor at z=0) with a pillar, a crate and a glass pane."""
+        """A closed room [0, size] (floor at z=0) with a pillar, a crate, a glossy cabinet and a
+        glass pane."""
         sx, sy, sz = size
         shell = [
             Box((-wall, -wall, -wall), (sx + wall, sy + wall, 0.0)),
@@ -41,6 +44,7 @@ class BoxWorld:
         inner = [
             Box((6.0, 4.0, 0.0), (6.6, 4.6, sz)),
             Box((3.0, 6.5, 0.0), (4.0, 7.5, 1.0)),
+            Box((8.0, 2.0, 0.0), (9.0, 3.5, 1.8), glossy=True),
             Box((7.0, 6.0, 0.0), (7.05, 9.0, 2.5), glass=True),
         ]
         return BoxWorld(shell + inner)
@@ -67,13 +71,15 @@ class BoxWorld:
         """Ray-cast z-depth and reliability for a camera.
 
         Returns (depth float32 (H, W) [m], NaN where no box is hit; reliability float32 (H, W):
-        0 where the first surface along the ray is glass, else 1). Depth passes through glass."""
+        0 where the first surface along the ray is glass, 0.5 where it is glossy, else 1). Depth
+        passes through glass."""
         rays_cam = pixel_rays(intrinsics, height, width).reshape(-1, 3)
         R, o = T_world_camera[:3, :3], T_world_camera[:3, 3]
         dirs = rays_cam @ R.T  # unit z in the camera, so the hit parameter t is the z-depth
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = 1.0 / dirs
         depth = np.full(len(dirs), np.inf)
+        glossy = np.zeros(len(dirs), dtype=bool)
         first_glass = np.full(len(dirs), np.inf)
         for box in self.boxes:
             t1 = (np.array(box.lo) - o) * inv
@@ -85,10 +91,12 @@ class BoxWorld:
             if box.glass:
                 first_glass = np.minimum(first_glass, t)
             else:
-                depth = np.minimum(depth, t)
-        reliability = np.where(first_glass < depth, 0.0, 1.0).astype(np.float32)
+                nearer = t < depth
+                glossy = np.where(nearer, box.glossy, glossy)
+                depth = np.where(nearer, t, depth)
+        reliability = np.where(first_glass < depth, 0.0, np.where(glossy, 0.5, 1.0))
         depth = np.where(np.isfinite(depth), depth, np.nan).astype(np.float32)
-        return depth.reshape(height, width), reliability.reshape(height, width)
+        return depth.reshape(height, width), reliability.astype(np.float32).reshape(height, width)
 
 
 def look_at(position: np.ndarray, target: np.ndarray) -> np.ndarray:

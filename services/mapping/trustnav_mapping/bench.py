@@ -1,0 +1,65 @@
+"""`trustnav bench mapping`: time full map updates on synthetic frames of a box world.
+
+Frames are ray-cast on the fly (not timed) along a path that turns past a glass pane, so virtual
+obstacles, free-space carving and both ESDF layers all do real work.
+"""
+
+from __future__ import annotations
+
+import logging
+import resource
+import time
+
+import numpy as np
+
+from trustnav_mapping.config import MappingConfig
+from trustnav_mapping.core import MappingCore
+from trustnav_mapping.synthetic import BoxWorld, intrinsics_for, look_at
+
+log = logging.getLogger(__name__)
+
+RESOLUTIONS = ((320, 240), (640, 480))
+WARMUP_FRAMES = 3
+
+
+def camera_path(n: int) -> list[np.ndarray]:
+    """n camera poses (4x4) flying along y at 1.5 m, yawing between the pillar and the glass."""
+    poses = []
+    for i in range(n):
+        s = i / max(n - 1, 1)
+        eye = np.array([3.5 + 1.0 * s, 3.0 + 4.0 * s, 1.5])
+        yaw = 0.2 + 0.8 * np.sin(2 * np.pi * s)
+        poses.append(look_at(eye, eye + np.array([np.cos(yaw), np.sin(yaw), -0.05])))
+    return poses
+
+
+def time_updates(width: int, height: int, frames: int, config: MappingConfig) -> np.ndarray:
+    """float (frames,) milliseconds per MappingCore.update at width x height."""
+    world = BoxWorld.room()
+    K = intrinsics_for(width, height)
+    core = MappingCore(config)
+    times = []
+    for i, T in enumerate(camera_path(frames + WARMUP_FRAMES)):
+        depth, reliability = world.render(K, height, width, T)
+        started = time.perf_counter()
+        core.update(depth, K, T, reliability, stamp_ns=i * 33_333_333)
+        if i >= WARMUP_FRAMES:
+            times.append((time.perf_counter() - started) * 1e3)
+    return np.array(times)
+
+
+def run_bench(frames: int = 40, edt_threads: int = 1) -> dict:
+    """{"update_ms": {"WxH": {"p50", "p95"}}, "peak_rss_mb", ...} on the default grid."""
+    config = MappingConfig(edt_threads=edt_threads)
+    result: dict = {"update_ms": {}}
+    for width, height in RESOLUTIONS:
+        log.info("timing %d updates at %dx%d", frames, width, height)
+        ms = time_updates(width, height, frames, config)
+        result["update_ms"][f"{width}x{height}"] = {
+            "p50": round(float(np.percentile(ms, 50)), 2),
+            "p95": round(float(np.percentile(ms, 95)), 2),
+        }
+    result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    result["grid"] = list(config.local_shape)
+    result["resolution_m"] = config.resolution_m
+    return result

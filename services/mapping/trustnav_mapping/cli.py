@@ -1,0 +1,107 @@
+"""Command-line entry points: `trustnav service|bench|eval mapping`.
+
+Imports fast (numpy-free at module level); each command imports the modules it needs when it runs.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+log = logging.getLogger(__name__)
+
+
+def _setup_logging(verbose: bool = False) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+
+
+def service(
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="JSON/TOML settings file: the fields of MappingSettings, e.g. "
+            "[mapping] resolution_m = 0.1, reliability_wait_s, [bus] connect = [...].",
+        ),
+    ] = None,
+    namespace: Annotated[
+        list[str] | None,
+        typer.Option("--namespace", "-n", help="Vehicle namespace to map (repeatable)."),
+    ] = None,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")] = False,
+) -> None:
+    """Fuse camera/rgbd and reliability/map into the two-layer ESDF: publishes mapping/esdf and
+    answers mapping/query (distance and gradient at points)."""
+    from trustnav_bus import SettingsError
+    from trustnav_mapping.service import MappingSettings, run
+
+    _setup_logging(verbose)
+    try:
+        settings = MappingSettings.load(config, bus={"namespaces": namespace or None})
+    except SettingsError as error:
+        raise typer.BadParameter(str(error)) from None
+    run(settings)
+
+
+def bench(
+    frames: Annotated[int, typer.Option(min=5, help="Timed updates per resolution.")] = 40,
+    threads: Annotated[
+        int, typer.Option(min=1, help="Threads of the distance transform (edt).")
+    ] = 1,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
+) -> None:
+    """Milliseconds per full update (integration + both ESDF layers) on the default grid at
+    320x240 and 640x480, from synthetic depth of a box world with a glass pane, and peak memory."""
+    from trustnav_mapping.bench import run_bench
+
+    _setup_logging()
+    result = run_bench(frames=frames, edt_threads=threads)
+    if as_json:
+        typer.echo(json.dumps(result))
+        return
+    for size, stats in result["update_ms"].items():
+        typer.echo(f"{size}: p50 {stats['p50']:.1f} ms, p95 {stats['p95']:.1f} ms")
+    typer.echo(f"peak RSS {result['peak_rss_mb']:.0f} MB")
+
+
+def evaluate(
+    data: Annotated[
+        Path, typer.Option("--data", help="Dataset directory (manifest.json, scenes/, shards/).")
+    ],
+    split: Annotated[str, typer.Option(help="Split to evaluate: train, val or test.")] = "test",
+    reliability_ckpt: Annotated[
+        Path | None,
+        typer.Option(
+            "--reliability-ckpt",
+            help="Reliability student checkpoint directory; without it the dataset's teacher maps "
+            "are the reliability input.",
+        ),
+    ] = None,
+    max_frames: Annotated[
+        int | None, typer.Option(min=1, help="Stop after this many frames (smoke runs).")
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
+) -> None:
+    """ESDF error against the scenes' true signed distance where depth is valid and reliable, and
+    the share of glass surface in view that the hard layer covers, with and without reliability."""
+    from trustnav_mapping.evaluate import run_evaluation
+
+    _setup_logging()
+    result = run_evaluation(data, split, reliability_ckpt, max_frames)
+    if as_json:
+        typer.echo(json.dumps(result))
+        return
+    typer.echo(json.dumps(result, indent=2))
