@@ -23,6 +23,7 @@ logger = logging.getLogger(__name__)
 _ID = {m: np.uint8(i) for m, i in MATERIAL_IDS.items()}
 _TEXTURE_SIZE = 512  # texels per side of the tiling noise texture (power of two)
 _TEXEL_M = 0.012  # texel edge on the surface [m]: ~one matching pixel at 5 m
+_DETAIL_M = 2.5  # surfaces nearer than this [m] gain a texture octave 4x finer
 _MAX_EDGE_M = 0.75  # faces are tessellated so baked light varies smoothly across them
 _EPS = 1e-3  # ray offset off a surface [m]
 
@@ -270,12 +271,8 @@ class Renderer:
 
     # --- shading -------------------------------------------------------------------------------
 
-    def _diffuse(self, p: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
-        """Lambert radiance (3, n): albedo x texture x baked irradiance at hit points p (3, n)
-        on triangles ``tri`` (n,) with barycentrics (2, n)."""
-        a = np.take(self._geometry.attr[3:], tri, axis=1)  # rows from _ALB on; normals unused
-        u = _dot(p, a[3:6]) + a[6]
-        v = _dot(p, a[7:10]) + a[10]
+    def _sample(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Bilinear lookup of the tiling texture at texel coordinates u, v (n,) -> (n,)."""
         u0, v0 = np.floor(u), np.floor(v)
         fu, fv = u - u0, v - v0
         m = _TEXTURE_SIZE - 1
@@ -285,7 +282,25 @@ class Renderer:
         tex = self._texture
         top = np.take(tex, row0 + iu) * (1 - fu) + np.take(tex, row0 + iu1) * fu
         bottom = np.take(tex, row1 + iu) * (1 - fu) + np.take(tex, row1 + iu1) * fu
-        shade = (top * (1 - fv) + bottom * fv) * 0.65 + 0.35
+        return top * (1 - fv) + bottom * fv
+
+    def _diffuse(
+        self, p: np.ndarray, tri: np.ndarray, bary: np.ndarray, dist: np.ndarray
+    ) -> np.ndarray:
+        """Lambert radiance (3, n): albedo x texture x baked irradiance at hit points p (3, n)
+        on triangles ``tri`` (n,) with barycentrics (2, n), ``dist`` (n,) [m] from the ray's
+        origin. Surfaces closer than _DETAIL_M gain a finer octave (a poor man's mip map: a
+        fixed texel would be blurry up close or alias far away)."""
+        a = np.take(self._geometry.attr[3:], tri, axis=1)  # rows from _ALB on; normals unused
+        u = _dot(p, a[3:6]) + a[6]
+        v = _dot(p, a[7:10]) + a[10]
+        pattern = self._sample(u, v)
+        near = np.flatnonzero(dist < _DETAIL_M)
+        if len(near):
+            w = np.clip((_DETAIL_M - dist[near]) / (0.5 * _DETAIL_M), 0.0, 1.0)
+            fine = self._sample(u[near] * 4.0 + 97.0, v[near] * 4.0 + 31.0)
+            pattern[near] = np.clip(pattern[near] + w * (fine - 0.5), 0.0, 1.0)
+        shade = pattern * 0.65 + 0.35
         e = a[11:14]
         irradiance = e[0] * (1.0 - bary[0] - bary[1]) + e[1] * bary[0] + e[2] * bary[1]
         return a[0:3] * (shade * irradiance)
@@ -315,7 +330,7 @@ class Renderer:
         opaque = select(Material.DIFFUSE, Material.GLOSSY)
         if len(opaque):
             out[:, opaque] = self._diffuse(
-                points(opaque), tri[opaque], np.take(bary, opaque, axis=1)
+                points(opaque), tri[opaque], np.take(bary, opaque, axis=1), t[opaque]
             )
         out[:, select(Material.EMITTER)] = _EMITTER_RADIANCE[:, None]
         glossy, mirror, glass = (

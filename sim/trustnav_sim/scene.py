@@ -336,7 +336,7 @@ def generate_scene(seed: int, config: SceneConfig | None = None) -> Scene:
         wall = int(rng.integers(0, 3))
         if wall == 0:
             b.box(
-                (b.uniform((1.5, length - 1.5)), 0.015 if not shelves_high else width - 0.015, z),
+                (b.uniform((1.5, length - 1.5)), 0.015 if shelves_high else width - 0.015, z),
                 (w, 0.02, h),
                 Material.MIRROR,
             )
@@ -382,7 +382,7 @@ def generate_scene(seed: int, config: SceneConfig | None = None) -> Scene:
                 Material.EMITTER,
             )
         else:
-            y = 0.025 if not shelves_high else width - 0.025
+            y = 0.025 if shelves_high else width - 0.025
             b.box((b.uniform((w, length - w)), y, z), (w, 0.05, h), Material.EMITTER)
     for _ in range(round(hz * 2)):
         b.box(
