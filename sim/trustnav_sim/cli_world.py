@@ -98,7 +98,7 @@ def render_command(
         model = CameraModel(width=width, height=height)
     except (SceneError, ValueError) as error:
         _fail(str(error))
-    renderer = Renderer(scene_obj, model, threads=0)
+    renderer = Renderer(scene_obj, model)
     T = camera_pose((x, y, z), yaw, pitch)
     obs = renderer.observe(T)
     teacher = MaterialTeacher().reliability(obs.rgb, obs.depth_stereo, obs.material, obs.saturation)
