@@ -78,7 +78,7 @@ class SimVehicleConfig:
     guided_timeout_s: float = 3.0  # GUID_TIMEOUT
     land_speed_mps: float = 0.5  # LAND_SPEED
     rtl_altitude_m: float = 2.0  # RTL_ALT (indoors)
-    takeoff_done_margin_m: float = 0.1
+    takeoff_done_margin_m: float = 0.05
     endurance_s: float = 900.0  # battery from full to empty while armed
     low_battery_arm_limit: float = 0.15
     params: QuadrotorParams = field(default_factory=QuadrotorParams)

@@ -100,3 +100,10 @@ def test_acks_become_command_results():
     other = mavlink.MAVLink_command_ack_message(22, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 0, 0)
     assert protocol.is_final_ack(step, ok)
     assert not protocol.is_final_ack(step, progress) and not protocol.is_final_ack(step, other)
+
+
+def test_position_is_dead_reckoned_to_now_within_a_bound():
+    tracker = StateTracker()
+    tracker.update(mavlink.MAVLink_local_position_ned_message(0, 0, 0, -1.0, 1.0, 0, 0), 10.0)
+    assert np.allclose(tracker.predicted_position(10.05), (0.0, 0.05, 1.0))  # 1 m/s north
+    assert np.allclose(tracker.predicted_position(15.0), (0.0, 0.2, 1.0))  # capped at 0.2 s

@@ -32,12 +32,12 @@ def test_fresh_plan_is_tracked_then_goes_stale_and_brakes_to_the_stopping_point(
     assert decision.action == "track" and decision.status == "tracking"
     assert np.allclose(decision.sample.position, (0.1, 0.0, 1.5))
     assert [d for d, _ in decisions(sup)] == ["accept", "resume"]
-    # 0.6 s after the stamp, with no newer plan: brake, hold where a 3 m/s^2 stop ends.
+    # 0.6 s after the stamp, with no newer plan: brake, hold where a 2.5 m/s^2 stop ends.
     moving = flying(position=(0.6, 0.0, 1.5), velocity=(1.0, 0.0, 0.0))
     decision = sup.step(T0 + 6 * S // 10, moving)
     assert decision.action == "hold"
     assert decision.status.startswith("holding: stale plan: 0.60 s old")
-    assert np.allclose(decision.hold_position, (0.6 + 1 / 6, 0.0, 1.5))
+    assert np.allclose(decision.hold_position, (0.6 + 1 / 5, 0.0, 1.5))  # v^2 / (2 * 2.5)
     assert decisions(sup) == [("brake", "stale plan: 0.60 s old (limit 0.5 s)")]
     # The hold point stays put while the vehicle slows down.
     later = sup.step(T0 + S, flying(position=(0.7, 0.0, 1.5)))
@@ -158,3 +158,10 @@ def test_config_rejects_bad_values():
         SupervisorConfig(stale_after_s=0.0)
     with pytest.raises(ValueError, match="geofence_min"):
         SupervisorConfig(geofence_min=(0.0, 0.0, 5.0), geofence_max=(1.0, 1.0, 1.0))
+
+
+def test_before_the_first_heartbeat_it_waits_without_a_link_lost_hold():
+    sup = Supervisor()
+    assert sup.step(T0, flying(connected=False)).status == "waiting for the vehicle's heartbeat"
+    assert sup.step(T0 + S, flying()).status == "holding: no plan"
+    assert [d for d, _ in decisions(sup)] == ["hold"]

@@ -43,6 +43,7 @@ class StateTracker:
         self.orientation: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
         self.angular_velocity = np.zeros(3)
         self.has_position = False
+        self.position_time_s = 0.0
         self.has_attitude = False
         self.mode = "UNKNOWN"
         self.armed = False
@@ -50,7 +51,8 @@ class StateTracker:
         self.battery_voltage_v: float | None = None
         self.battery_remaining: float | None = None
 
-    def update(self, message: mavlink.MAVLink_message) -> None:
+    def update(self, message: mavlink.MAVLink_message, received_s: float = 0.0) -> None:
+        """Fold in one message; received_s [s, monotonic] dates the position for predicted_position."""
         kind = message.get_type()
         if kind == "LOCAL_POSITION_NED":
             values = (message.x, message.y, message.z, message.vx, message.vy, message.vz)
@@ -58,6 +60,7 @@ class StateTracker:
                 self.position = frames.ned_to_enu(values[:3])
                 self.velocity = frames.ned_to_enu(values[3:])
                 self.has_position = True
+                self.position_time_s = received_s
         elif kind == "ATTITUDE":
             angles = (message.roll, message.pitch, message.yaw)
             rates = (message.rollspeed, message.pitchspeed, message.yawspeed)
@@ -76,6 +79,12 @@ class StateTracker:
         elif kind == "HEARTBEAT":
             self.mode = mode_name(message.custom_mode)
             self.armed = bool(message.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def predicted_position(self, now_s: float, max_age_s: float = 0.2) -> np.ndarray:
+        """[m] ENU position dead-reckoned from the last LOCAL_POSITION_NED to now_s: the stopping
+        point of a brake is computed from where the vehicle is, not where it was 30 ms ago."""
+        age = min(max(now_s - self.position_time_s, 0.0), max_age_s)
+        return self.position + self.velocity * age
 
     @property
     def landed(self) -> bool:

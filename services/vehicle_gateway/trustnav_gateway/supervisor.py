@@ -30,7 +30,8 @@ class SupervisorConfig:
     max_speed_mps / max_accel_mps2: limits on the plan's velocity and acceleration profile.
     max_tracking_error_m: while tracking, a larger gap to the setpoint stops the plan and holds.
     geofence_min / geofence_max: corners of the allowed box [m]; every waypoint must lie inside.
-    brake_decel_mps2: deceleration assumed for the stopping point the hold flies to.
+    brake_decel_mps2: deceleration assumed for the stopping point the hold flies to (2.5 stops the
+        simulated vehicle from 1 m/s in 0.5 s without flying back; tune it per airframe).
     link_recovery_hold_s: after the link comes back the vehicle holds at least this long.
     """
 
@@ -42,7 +43,7 @@ class SupervisorConfig:
     max_tracking_error_m: float = 2.0
     geofence_min: tuple[float, float, float] = (-20.0, -20.0, 0.0)
     geofence_max: tuple[float, float, float] = (20.0, 20.0, 6.0)
-    brake_decel_mps2: float = 3.0
+    brake_decel_mps2: float = 2.5
     link_recovery_hold_s: float = 1.0
 
     def __post_init__(self) -> None:
@@ -171,6 +172,7 @@ class Supervisor:
     _hold: _Hold | None = None
     _commanded_hold: bool = False
     _link_was_lost: bool = False
+    _link_ever_up: bool = False
     _recovery_hold_until_ns: int = 0
     _tracking: bool = False
     _hold_reason: str = "no plan"
@@ -242,6 +244,9 @@ class Supervisor:
 
     def step(self, now_ns: int, vehicle: VehicleSnapshot) -> Decision:
         """The decision for this cycle."""
+        if not vehicle.connected and not self._link_ever_up:
+            return Decision("none", "waiting for the vehicle's heartbeat")
+        self._link_ever_up = True
         if not vehicle.connected:
             if not self._link_was_lost:
                 self._link_was_lost = True
