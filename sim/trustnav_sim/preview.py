@@ -123,7 +123,7 @@ def _top_down(ax, sample: DatasetSample, scene: Scene | None, intrinsics: np.nda
     centre = (points.min(axis=0) + points.max(axis=0)) / 2
     half = float((points.max(axis=0) - points.min(axis=0)).max()) / 2 + VIEW_MARGIN_M
     if scene is not None:
-        floor = scene.bounds[0][2]
+        band = (float(path[:, 2].min()) - 0.3, float(path[:, 2].max()) + 0.3)
         room = np.array(scene.bounds)
         ax.add_patch(
             Polygon(
@@ -135,10 +135,8 @@ def _top_down(ax, sample: DatasetSample, scene: Scene | None, intrinsics: np.nda
         )
         for box in scene.boxes:
             bottom, top = box.center[2] - box.size[2] / 2, box.center[2] + box.size[2] / 2
-            # Only what stands in the flight band is an obstacle in plan view; floor zones are shaded.
-            flat = top < floor + 0.3
-            if bottom > floor + 3.0:
-                continue
+            # Solid: boxes the flight's altitude band cuts; faint: floor zones, beams and ceilings.
+            flat = top < band[0] or bottom > band[1]
             c, s = math.cos(box.yaw), math.sin(box.yaw)
             hx, hy = box.size[0] / 2, box.size[1] / 2
             corners = [

@@ -4,6 +4,9 @@ shards reported and skipped, torch wrapper, and the CLI (generate, info, preview
 import json
 import logging
 import shutil
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -213,3 +216,50 @@ def test_bench_prints_one_json_object():
     assert (
         report["samples_per_s"] > 0 and report["workers"] == 1 and report["resolution"] == "48x32"
     )
+
+
+def test_killed_generate_process_resumes_to_the_same_data(tmp_path):
+    out = tmp_path / "killed"
+    args = [
+        "--scenes",
+        "3",
+        "--samples-per-scene",
+        "1",
+        "--seed",
+        "21",
+        "--width",
+        "48",
+        "--height",
+        "32",
+    ]
+    command = [
+        sys.executable,
+        "-c",
+        "from trustnav_sim.cli_dataset import dataset_app; dataset_app()",
+    ]
+    process = subprocess.Popen(
+        [*command, "generate", "--out", str(out), *args], stderr=subprocess.DEVNULL
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "shards" / "shard-000000.json").exists():
+            assert process.poll() is None, "generate exited before it could be interrupted"
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+    finally:
+        process.kill()
+        process.wait()
+    finished = sorted(p.name for p in (out / "shards").glob("*.json"))
+    assert "shard-000002.json" not in finished  # it was really interrupted
+    kept_mtime = (out / shard_file(0)).stat().st_mtime_ns
+    result = CliRunner().invoke(_app(), ["dataset", "generate", "--out", str(out), *args, "--json"])
+    assert result.exit_code == 0, result.output
+    assert (out / shard_file(0)).stat().st_mtime_ns == kept_mtime
+    fresh = tmp_path / "fresh"
+    generate_dataset(
+        fresh, DatasetConfig(seed=21, scenes=3, samples_per_scene=1, width=48, height=32)
+    )
+    assert [s.sha256 for s in read_manifest(out).shards] == [
+        s.sha256 for s in read_manifest(fresh).shards
+    ]
+    assert len(open_dataset(out)) == 3
