@@ -231,8 +231,11 @@ def pattern(
         float, typer.Option("--size", min=0.2, max=50, help="Side length, metres.")
     ] = 2.0,
     speed: Annotated[
-        float, typer.Option("--speed", min=0.1, max=5, help="Cruise speed, m/s.")
-    ] = 1.0,
+        float,
+        typer.Option(
+            "--speed", min=0.1, max=5, help="Cruise speed, m/s (first checks fly slowly)."
+        ),
+    ] = 0.5,
     probe: Annotated[
         bool,
         typer.Option(
