@@ -29,8 +29,9 @@ def service(
         Path | None,
         typer.Option(
             "--config",
-            help="JSON/TOML settings file: the fields of MappingSettings, e.g. "
-            "[mapping] resolution_m = 0.1, reliability_wait_s, [bus] connect = [...].",
+            help="JSON/TOML settings file with the fields of MappingSettings: reliability_wait_s, "
+            "a 'mapping' table (resolution_m, local_extent_m, tau_hard, ...) and a 'bus' table "
+            "(connect, namespaces, instance).",
         ),
     ] = None,
     namespace: Annotated[
