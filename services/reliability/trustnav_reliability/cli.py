@@ -114,12 +114,89 @@ def train(
         typer.echo(f"wrote {out} ({card['model_id']}, {card['training']['steps']} steps)", err=True)
 
 
+def evaluate(
+    data: Annotated[Path, typer.Option(help="Dataset directory (manifest.json, shards/).")],
+    ckpt: Annotated[
+        Path | None,
+        typer.Option(help="Checkpoint directory; default: the shipped checkpoints/default."),
+    ] = None,
+    split: Annotated[
+        str, typer.Option(help="Dataset split to evaluate: train, val, test or all.")
+    ] = "test",
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print the metrics as one JSON object on stdout.")
+    ] = False,
+    out: Annotated[
+        Path | None, typer.Option(help="Also write overlay PNGs (RGB | student | teacher) here.")
+    ] = None,
+    backend: Annotated[str, typer.Option(help="Inference backend: eager or onnx.")] = "eager",
+    max_samples: Annotated[
+        int | None, typer.Option(min=1, help="Evaluate only the first N samples.")
+    ] = None,
+) -> None:
+    """Score a student against the dataset's teacher maps: MAE, unreliable-region IoU at tau_h and
+    tau_s, per-material recall, diffuse false-alarm rate and calibration error."""
+    _setup_logging()
+    from trustnav_reliability.evaluate import evaluate as run_evaluate
+
+    try:
+        result = run_evaluate(data, ckpt, split, out, backend, max_samples=max_samples)  # type: ignore[arg-type]
+    except (ValueError, FileNotFoundError) as exc:
+        logger.error("%s", exc)
+        raise typer.Exit(code=2) from None
+    if json_out:
+        typer.echo(json.dumps(result))
+    else:
+        for key, value in result.items():
+            typer.echo(f"{key:>20}: {value}")
+
+
+def bench(
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print the timings as one JSON object on stdout.")
+    ] = False,
+    ckpt: Annotated[
+        Path | None, typer.Option(help="Student checkpoint; default: the shipped one.")
+    ] = None,
+    backend: Annotated[str, typer.Option(help="Student backend: onnx or eager.")] = "onnx",
+    repeats: Annotated[int, typer.Option(min=1, help="Timed student runs (median).")] = 20,
+    teacher_repeats: Annotated[int, typer.Option(min=1, help="Timed teacher runs.")] = 3,
+    threads: Annotated[
+        int | None, typer.Option(min=1, help="CPU threads for torch and ONNX Runtime.")
+    ] = None,
+    compare: Annotated[
+        bool,
+        typer.Option(
+            "--compare", help="Also time each speed-up variant at 240x320 (printed to stderr)."
+        ),
+    ] = False,
+) -> None:
+    """Student ms per frame at 240x320 and 480x640 versus the CLIPSeg (ViT-B/16, 352x352, four
+    prompts) and DINOv2-B teachers, their ratio and peak memory."""
+    _setup_logging()
+    from trustnav_reliability.bench import compare_variants, run_bench
+
+    if backend not in ("onnx", "eager"):
+        raise typer.BadParameter(f"--backend must be onnx or eager, got {backend!r}")
+    if compare:
+        variants = compare_variants(ckpt, repeats, 3, threads)
+        typer.echo(f"student variants at 240x320 [ms]: {json.dumps(variants)}", err=True)
+    result = run_bench(ckpt, backend, repeats, 3, teacher_repeats, threads)  # type: ignore[arg-type]
+    if json_out:
+        typer.echo(json.dumps(result))
+    else:
+        for key, value in result.items():
+            typer.echo(f"{key:>16}: {value}")
+
+
 def _app() -> typer.Typer:
     """All commands under one app, for `python -m trustnav_reliability.cli` (e.g. under torchrun)."""
     app = typer.Typer(
         help="trustnav reliability: train, evaluate, benchmark and serve the student."
     )
     app.command("train")(train)
+    app.command("evaluate")(evaluate)
+    app.command("bench")(bench)
     return app
 
 
