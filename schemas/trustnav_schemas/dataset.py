@@ -451,11 +451,9 @@ class TrustnavDataset:
     def scene_ids(self) -> list[str]:
         return sorted({r.scene_id for r in self.shards})
 
-    def torch(self, transform: Callable[[DatasetSample], Any] | None = None) -> Any:
-        """A torch.utils.data.Dataset over these samples (torch is imported here, not at module load).
-
-        Items are ``transform(sample)`` if given, else a dict of torch tensors (scene_id a str)."""
-        return _torch_dataset_class()(self, transform)
+    def torch(self, transform: Callable[[DatasetSample], Any] | None = None) -> TorchDataset:
+        """A map-style torch dataset over these samples (see TorchDataset)."""
+        return TorchDataset(self, transform)
 
     def _npz(self, record: ShardRecord) -> Any:
         # One open shard is kept: samples are mostly read shard by shard.
@@ -496,32 +494,33 @@ def _member(i: int, name: str) -> str:
     return f"{i:04d}/{name}"
 
 
-def _torch_dataset_class() -> type:
-    import torch
-    from torch.utils.data import Dataset
+class TorchDataset:
+    """Map-style torch view of a TrustnavDataset for torch.utils.data.DataLoader (which needs only
+    __len__ and __getitem__); torch is imported on the first item, never at module load. Picklable,
+    so DataLoader workers started by spawn get their own shard handles.
 
-    class TorchTrustnavDataset(Dataset):
-        """Torch view of a TrustnavDataset: float/uint8 tensors as stored, NaN kept in depth."""
+    Items are ``transform(sample)`` if a transform is given, else a dict of tensors as stored
+    (uint8 rgb (H, W, 3), float depth with NaN kept, ...) plus ``scene_id`` as a str."""
 
-        def __init__(
-            self, dataset: TrustnavDataset, transform: Callable[[DatasetSample], Any] | None
-        ) -> None:
-            self.dataset = dataset
-            self.transform = transform
+    def __init__(
+        self, dataset: TrustnavDataset, transform: Callable[[DatasetSample], Any] | None = None
+    ) -> None:
+        self.dataset = dataset
+        self.transform = transform
 
-        def __len__(self) -> int:
-            return len(self.dataset)
+    def __len__(self) -> int:
+        return len(self.dataset)
 
-        def __getitem__(self, index: int) -> Any:
-            sample = self.dataset[index]
-            if self.transform is not None:
-                return self.transform(sample)
-            item: dict[str, Any] = {
-                k: torch.from_numpy(np.ascontiguousarray(v))
-                for k, v in sample.as_dict().items()
-                if k != "scene_id"
-            }
-            item["scene_id"] = sample.scene_id
-            return item
+    def __getitem__(self, index: int) -> Any:
+        sample = self.dataset[index]
+        if self.transform is not None:
+            return self.transform(sample)
+        import torch
 
-    return TorchTrustnavDataset
+        item: dict[str, Any] = {
+            name: torch.from_numpy(np.ascontiguousarray(value))
+            for name, value in sample.as_dict().items()
+            if name != "scene_id"
+        }
+        item["scene_id"] = sample.scene_id
+        return item

@@ -3,6 +3,7 @@ shards reported and skipped, torch wrapper, and the CLI (generate, info, preview
 
 import json
 import logging
+import pickle
 import shutil
 import subprocess
 import sys
@@ -161,9 +162,13 @@ def test_torch_dataset_batches(tiny):
     import torch
     from torch.utils.data import DataLoader
 
-    batch = next(iter(DataLoader(open_dataset(tiny).torch(), batch_size=2)))
+    view = open_dataset(tiny).torch()
+    batch = next(iter(DataLoader(view, batch_size=2)))
     assert batch["rgb"].shape == (2, 48, 64, 3) and batch["rgb"].dtype == torch.uint8
     assert batch["trajectory"].shape == (2, 32, 3) and len(batch["scene_id"]) == 2
+    # DataLoader workers started by spawn receive a pickled copy with its own shard handle.
+    copy = pickle.loads(pickle.dumps(view))
+    assert torch.equal(copy[3]["depth_true"].nan_to_num(), view[3]["depth_true"].nan_to_num())
 
 
 def test_scene_files_are_used_and_saved_beside_the_samples(tmp_path):
