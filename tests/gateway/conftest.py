@@ -23,3 +23,8 @@ def free_tcp_port() -> int:
 @pytest.fixture
 def udp_port() -> int:
     return free_udp_port()
+
+
+@pytest.fixture
+def tcp_port() -> int:
+    return free_tcp_port()
