@@ -411,6 +411,15 @@ class Node:
         self._closables.append(queryable)
         return queryable
 
+    def leadership(self, namespace: str):
+        """Active/standby election among this service's live instances in ``namespace``."""
+        from trustnav_bus.leadership import Leadership
+
+        self._require_open()
+        election = Leadership(self, namespace)
+        self._closables.append(election)
+        return election
+
     def request(self, key: Key[M], message: M, *, timeout: float = 2.0) -> Message:
         """Send ``message`` to the queryable on ``key`` and return its (validated) reply."""
         session = self._require_open()

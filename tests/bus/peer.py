@@ -1,6 +1,7 @@
 """A second OS process for the bus tests: `python tests/bus/peer.py ROLE ENDPOINT [ARGS]`.
 
-Roles: publish-goals N, flood-garbage N, serve-plans, hold (declare a liveliness token and wait).
+Roles: publish-goals N, flood-garbage N, serve-plans, hold [SERVICE INSTANCE] (declare a
+liveliness token and wait).
 Prints "ready" once its declarations are made, then works, then exits.
 """
 
@@ -16,8 +17,12 @@ from trustnav_schemas.messages import Goal, PlanRequest, Trajectory
 
 def main() -> None:
     role, endpoint = sys.argv[1], sys.argv[2]
-    settings = BusSettings(connect=[endpoint], instance=f"peer-{role}")
-    with Node("peer", settings, handle_signals=True) as node:
+    # "hold SERVICE INSTANCE" stands in for an instance of another service (leadership tests).
+    service, instance = (
+        ("peer", f"peer-{role}") if len(sys.argv) < 5 or role != "hold" else sys.argv[3:5]
+    )
+    settings = BusSettings(connect=[endpoint], instance=instance)
+    with Node(service, settings, handle_signals=True) as node:
         if role == "publish-goals":
             publisher = node.publisher(keys.PLANNER_GOAL.at("uav1"))
             print("ready", flush=True)
