@@ -39,12 +39,19 @@ from trustnav_schemas.dataset import (
 )
 from trustnav_sim.expert import DROP_REASONS, ExpertConfig, ExpertFailure, ego_pose, world_to_ego
 from trustnav_sim.materials import MATERIAL_NAMES
-from trustnav_sim.scene import Scene, SceneConfig, generate_scene, load_scene, save_scene
+from trustnav_sim.scene import (
+    Scene,
+    SceneConfig,
+    SceneError,
+    generate_scene,
+    load_scene,
+    save_scene,
+)
 
 logger = logging.getLogger(__name__)
 
 #: Reasons a sampling attempt is dropped, beyond the expert's (DROP_REASONS).
-SAMPLING_DROPS = ("no_free_start", "goal_outside")
+SAMPLING_DROPS = ("no_free_start", "no_free_goal")
 
 
 @dataclass(frozen=True)
@@ -177,6 +184,10 @@ def scene_sources(config: DatasetConfig, scene_files: Path | None = None) -> lis
         )
     sources = []
     for i in indices:
+        try:
+            load_scene(files[i])  # a malformed file fails here, naming its field, before any work
+        except SceneError as error:
+            raise DatasetError(str(error)) from None
         stem = re.sub(r"[^A-Za-z0-9_.-]", "_", files[i].stem)[:48]
         sources.append(
             SceneSource(i, f"file-{i:06d}-{stem}", scene_seed(config.seed, i), str(files[i]))
@@ -218,6 +229,7 @@ def generate_samples(
     floor = lo[2]
     half_h = math.radians(camera.hfov_deg) / 2 * sampling.goal_fov_fraction
     half_v = math.radians(camera.vfov_deg) / 2 * sampling.goal_fov_fraction
+    goal_clearance = cfg.radius_m + cfg.margin_m
     samples: list[dict[str, Any]] = []
     dropped: Counter = Counter()
     attempts = config.samples_per_scene * sampling.starts_per_sample
@@ -241,9 +253,11 @@ def generate_samples(
             cfg.virtual_stride_px,
         )
         for _ in range(sampling.goals_per_start):
-            goal = _goal_in_view(rng, start, yaw, half_h, half_v, lo, hi, floor, sampling)
+            goal = _goal_in_view(
+                rng, truth, start, yaw, half_h, half_v, lo, hi, floor, sampling, goal_clearance
+            )
             if goal is None:
-                dropped["goal_outside"] += 1
+                dropped["no_free_goal"] += 1
                 continue
             v0 = _start_velocity(rng, yaw, sampling)
             result = planner.plan(start, yaw, v0, goal, virtual)
@@ -292,22 +306,42 @@ def _free_start(
 
 
 def _goal_in_view(
-    rng, start, yaw, half_h, half_v, lo, hi, floor, sampling: SamplingConfig
+    rng,
+    truth,
+    start,
+    yaw,
+    half_h,
+    half_v,
+    lo,
+    hi,
+    floor,
+    sampling,
+    clearance: float,
+    tries: int = 20,
 ) -> np.ndarray | None:
-    distance = rng.uniform(*sampling.goal_distance_m)
-    azimuth = yaw + rng.uniform(-half_h, half_h)
-    # The goal's height stays in the altitude band; its elevation angle must stay in view.
-    z = floor + rng.uniform(*sampling.altitude_m)
-    dz = z - start[2]
-    horizontal = math.sqrt(max(distance**2 - dz**2, 0.0))
-    if horizontal < 1e-6 or abs(math.atan2(dz, horizontal)) > half_v:
-        return None
-    goal = np.array(
-        [start[0] + horizontal * math.cos(azimuth), start[1] + horizontal * math.sin(azimuth), z]
-    )
-    if np.any(goal < lo + 0.3) or np.any(goal > hi - 0.3):
-        return None
-    return goal
+    """A goal 2-6 m away within the field of view, in the altitude band, inside the room and clear
+    of true geometry by ``clearance`` (cheap draws, so a rendered start is not wasted)."""
+    for _ in range(tries):
+        distance = rng.uniform(*sampling.goal_distance_m)
+        azimuth = yaw + rng.uniform(-half_h, half_h)
+        # The goal's height stays in the altitude band; its elevation angle must stay in view.
+        z = floor + rng.uniform(*sampling.altitude_m)
+        dz = z - start[2]
+        horizontal = math.sqrt(max(distance**2 - dz**2, 0.0))
+        if horizontal < 1e-6 or abs(math.atan2(dz, horizontal)) > half_v:
+            continue
+        goal = np.array(
+            [
+                start[0] + horizontal * math.cos(azimuth),
+                start[1] + horizontal * math.sin(azimuth),
+                z,
+            ]
+        )
+        if np.any(goal < lo + clearance) or np.any(goal > hi - clearance):
+            continue
+        if truth.distance(goal[None])[0] >= clearance:
+            return goal
+    return None
 
 
 def _start_velocity(rng, yaw: float, sampling: SamplingConfig) -> np.ndarray:
