@@ -189,6 +189,45 @@ def bench(
             typer.echo(f"{key:>16}: {value}")
 
 
+def service(
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="JSON/TOML settings file with the fields of ReliabilitySettings (checkpoint, "
+            "backend, device, input_height/input_width, threads) and a 'bus' table (connect, "
+            "namespaces, instance).",
+        ),
+    ] = None,
+    namespace: Annotated[
+        list[str] | None,
+        typer.Option("--namespace", "-n", help="Vehicle namespace to serve (repeatable)."),
+    ] = None,
+    checkpoint: Annotated[
+        Path | None, typer.Option(help="Student checkpoint directory (default: the shipped one).")
+    ] = None,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")] = False,
+) -> None:
+    """Run the student on camera/rgbd (newest frame only) and publish reliability/map: the map at
+    the frame's resolution, F_I and F_S tokens, source frame id and stamp, model id."""
+    _setup_logging(verbose)
+    from trustnav_bus import SettingsError
+    from trustnav_reliability.checkpoint import CheckpointError
+    from trustnav_reliability.service import ReliabilitySettings, run
+
+    try:
+        settings = ReliabilitySettings.load(
+            config, checkpoint=checkpoint, bus={"namespaces": namespace or None}
+        )
+    except SettingsError as error:
+        raise typer.BadParameter(str(error)) from None
+    try:
+        run(settings)
+    except CheckpointError as error:
+        logger.error("%s", error)
+        raise typer.Exit(code=2) from None
+
+
 def _app() -> typer.Typer:
     """All commands under one app, for `python -m trustnav_reliability.cli` (e.g. under torchrun)."""
     app = typer.Typer(
@@ -197,6 +236,7 @@ def _app() -> typer.Typer:
     app.command("train")(train)
     app.command("evaluate")(evaluate)
     app.command("bench")(bench)
+    app.command("service")(service)
     return app
 
 
