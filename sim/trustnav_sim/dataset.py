@@ -488,7 +488,7 @@ def build_manifest(
             "samples": sum(r.samples for r in records),
             "per_split": per_split,
             "dropped": {k: dropped.get(k, 0) for k in (*SAMPLING_DROPS, *DROP_REASONS)},
-            "generation_cpu_s": round(seconds, 3),
+            "shard_wall_s": round(seconds, 3),
         },
     }
 

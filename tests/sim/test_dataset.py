@@ -124,6 +124,12 @@ def test_corrupted_shard_is_reported_and_skipped(tiny, tmp_path, caplog):
     assert result.exit_code == 1
     report = json.loads(result.stdout)
     assert report["samples"] == 2 and report["skipped_shards"][0]["file"] == shard_file(1)
+    # Resuming generation replaces the corrupted shard with the same data it should have held.
+    manifest = generate_dataset(directory, DatasetConfig(**TINY))
+    assert [s["sha256"] for s in manifest["shards"]] == [
+        s.sha256 for s in read_manifest(tiny).shards
+    ]
+    assert len(open_dataset(directory)) == 4
 
 
 def test_manifest_errors_name_the_file_and_field(tiny, tmp_path):
