@@ -101,7 +101,11 @@ def evaluate(
     from trustnav_mapping.evaluate import run_evaluation
 
     _setup_logging()
-    result = run_evaluation(data, split, reliability_ckpt, max_frames)
+    try:
+        result = run_evaluation(data, split, reliability_ckpt, max_frames)
+    except (ValueError, RuntimeError) as error:  # DatasetError and SceneError are ValueErrors
+        typer.echo(f"eval mapping: {error}", err=True)
+        raise typer.Exit(1) from None
     if as_json:
         typer.echo(json.dumps(result))
         return

@@ -1,0 +1,124 @@
+"""The mapping evaluation: glass detection with and without reliability, and the CLI on a real
+dataset directory (written with the dataset module, true distances from trustnav_sim)."""
+
+import json
+
+import numpy as np
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from trustnav_mapping import cli
+from trustnav_mapping.evaluate import EvalFrame, evaluate_frames
+from trustnav_mapping.synthetic import Box, BoxWorld, intrinsics_for, look_at
+
+WIDTH, HEIGHT = 160, 120
+
+
+def box_frames(world: BoxWorld, n: int = 4):
+    """Frames looking at the room's glass pane from a short path; the glass is a surface in
+    depth_true and marked by the world's reliability 0."""
+    solid = BoxWorld([Box(b.lo, b.hi, glossy=b.glossy) for b in world.boxes])
+    K = intrinsics_for(WIDTH, HEIGHT)
+    for i in range(n):
+        eye = np.array([4.5, 6.0 + 0.3 * i, 1.5])
+        T = look_at(eye, eye + np.array([1.0, 0.2 - 0.08 * i, -0.1]))
+        depth, m = world.render(K, HEIGHT, WIDTH, T)
+        depth_true, _ = solid.render(K, HEIGHT, WIDTH, T)
+        yield EvalFrame("room", depth, m, m, m == 0, depth_true, K, T)
+
+
+def test_glass_detection_needs_the_reliability_layers():
+    world = BoxWorld.room()
+    result = evaluate_frames(box_frames(world), lambda scene: world.signed_distance)
+    assert result["n_frames"] == 4 and result["glass_cells"] > 500
+    assert result["glass_detection"]["with_reliability"] >= 0.9
+    assert result["glass_detection"]["depth_only"] < 0.5
+
+
+def test_esdf_error_is_within_a_voxel_and_a_half_without_hazards():
+    plain = BoxWorld([b for b in BoxWorld.room().boxes if not (b.glass or b.glossy)])
+    result = evaluate_frames(box_frames(plain), lambda scene: plain.signed_distance)
+    assert result["glass_cells"] == 0 and result["glass_detection"]["depth_only"] is None
+    assert result["esdf_median_abs_error_m"] <= 1.5 * result["voxel_m"]
+
+
+def write_dataset(directory, world: BoxWorld) -> None:
+    """A one-scene test split in the trustnav dataset format, with the scene as sim JSON."""
+    dataset = pytest.importorskip("trustnav_schemas.dataset")
+    scene_module = pytest.importorskip("trustnav_sim.scene")
+    inner = [
+        b for b in world.boxes if b.lo[0] >= 0 and b.hi[0] <= 10 and b.lo[1] >= 0 and b.hi[1] <= 10
+    ]
+    inner = [b for b in inner if b.hi[2] < 4.0 and b.lo[2] >= 0 and (b.hi[0] - b.lo[0]) < 9]
+    scene = scene_module.Scene(
+        name="room",
+        bounds=((0.0, 0.0, 0.0), (10.0, 10.0, 4.0)),
+        boxes=[
+            scene_module.Box(
+                center=tuple((np.array(b.lo) + b.hi) / 2),
+                size=tuple(np.array(b.hi) - b.lo),
+                material="glass" if b.glass else "glossy" if b.glossy else "diffuse",
+            )
+            for b in inner
+        ],
+        lights=[],
+    )
+    (directory / "scenes").mkdir(parents=True)
+    scene_module.save_scene(scene, directory / "scenes" / "room.json")
+    samples = []
+    for frame in box_frames(world, 3):
+        samples.append(
+            {
+                "rgb": np.zeros((HEIGHT, WIDTH, 3), np.uint8),
+                "depth_stereo": frame.depth,
+                "depth_true": frame.depth_true,
+                "material": np.where(frame.glass, 2, 1).astype(np.uint8),
+                "teacher": frame.teacher,
+                "intrinsics": np.array(frame.intrinsics),
+                "T_world_camera": frame.T_world_camera,
+                "T_world_ego": np.eye(4),
+                "v0": np.zeros(3, np.float32),
+                "goal": np.ones(3, np.float32),
+                "trajectory": np.zeros((4, 3), np.float32),
+                "scene_id": np.array("room"),
+            }
+        )
+    record = dataset.write_shard(
+        directory,
+        "shards/shard-000000.npz",
+        samples,
+        scene_id="room",
+        scene_index=0,
+        split="test",
+        resolution=(WIDTH, HEIGHT),
+        horizon=4,
+        compress=False,
+    )
+    dataset.write_manifest(
+        directory,
+        {
+            "format": dataset.FORMAT_NAME,
+            "format_version": dataset.FORMAT_VERSION,
+            "resolution": [WIDTH, HEIGHT],
+            "horizon": 4,
+            "dt_s": 0.1,
+            "material_names": {"0": "none", "1": "diffuse", "2": "glass"},
+            "shards": [record.to_json()],
+        },
+    )
+
+
+def test_eval_cli_on_a_dataset_directory(tmp_path):
+    write_dataset(tmp_path / "data", BoxWorld.room())
+    app = typer.Typer()
+    app.command("mapping")(cli.evaluate)
+    app.command("other")(cli.bench)
+    result = CliRunner().invoke(app, ["mapping", "--data", str(tmp_path / "data"), "--json"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout.strip().splitlines()[-1])
+    assert set(out) >= {"esdf_median_abs_error_m", "voxel_m", "glass_detection", "n_frames"}
+    assert out["n_frames"] == 3 and out["reliability_input"] == "teacher"
+    assert out["glass_detection"]["with_reliability"] > out["glass_detection"]["depth_only"]
+    empty = CliRunner().invoke(app, ["mapping", "--data", str(tmp_path / "data"), "--split", "val"])
+    assert empty.exit_code == 1 and "holds no samples" in empty.output
