@@ -1,7 +1,10 @@
 """Shared helpers for the gateway tests: free ports and a raw MAVLink peer playing the vehicle."""
 
 import os
+import select
 import socket
+import threading
+import time
 
 import pytest
 
@@ -28,3 +31,88 @@ def udp_port() -> int:
 @pytest.fixture
 def tcp_port() -> int:
     return free_tcp_port()
+
+
+class UdpRelay:
+    """A UDP relay between a vehicle (sending to ``port``) and a gateway listening on
+    ``gateway_port``, whose ``cut`` event drops everything: a link outage on demand."""
+
+    def __init__(self, gateway_port: int) -> None:
+        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.vehicle_side.bind(("127.0.0.1", 0))
+        self.port = self.vehicle_side.getsockname()[1]
+        self.gateway_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.gateway_side.bind(("127.0.0.1", 0))
+        self.gateway = ("127.0.0.1", gateway_port)
+        self.vehicle = None
+        self.cut = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.vehicle_side, self.gateway_side], [], [], 0.1)
+            for sock in ready:
+                data, address = sock.recvfrom(65535)
+                if self.cut.is_set():
+                    continue
+                if sock is self.vehicle_side:
+                    self.vehicle = address
+                    self.gateway_side.sendto(data, self.gateway)
+                elif self.vehicle is not None:
+                    self.vehicle_side.sendto(data, self.vehicle)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.vehicle_side.close()
+        self.gateway_side.close()
+
+
+class Stack:
+    """Router + simulated Copter + gateway in this process, and a client node for the test."""
+
+    def __init__(self, gateway_mavlink: str, sim_mavlink: str, **gateway_fields) -> None:
+        import zenoh
+
+        from trustnav_bus import BusSettings, Node
+        from trustnav_bus.router import router_config
+        from trustnav_gateway.service import Gateway, GatewaySettings
+        from trustnav_sim.mavlink_vehicle import MavlinkVehicle
+
+        self.endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        self.router = zenoh.open(router_config([self.endpoint]))
+        self.sim = MavlinkVehicle(sim_mavlink)
+        self.sim_thread = threading.Thread(target=self.sim.run, daemon=True)
+        self.sim_thread.start()
+
+        def bus(name: str) -> BusSettings:
+            return BusSettings(connect=[self.endpoint], namespaces=["uav1"], instance=name)
+
+        self.settings = GatewaySettings(mavlink=gateway_mavlink, bus=bus("gw"), **gateway_fields)
+        self.gateway_node = Node("vehicle_gateway", self.settings.bus, handle_signals=False)
+        self.gateway_node.__enter__()
+        self.gateway = Gateway(self.settings, self.gateway_node)
+        self.gateway_thread = threading.Thread(target=self.gateway.run, daemon=True)
+        self.gateway_thread.start()
+        self.client = Node("test_client", bus("client"), handle_signals=False)
+        self.client.__enter__()
+
+    def close(self) -> None:
+        self.client.__exit__(None, None, None)
+        self.gateway_node.stop()
+        self.gateway_thread.join(timeout=3.0)
+        self.gateway_node.__exit__(None, None, None)
+        self.sim.stop()
+        self.sim_thread.join(timeout=3.0)
+        self.router.close()
+
+
+def wait_until(predicate, timeout: float = 5.0, period: float = 0.05) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(period)
+    return False
