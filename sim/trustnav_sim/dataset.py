@@ -37,7 +37,14 @@ from trustnav_schemas.dataset import (
     write_manifest,
     write_shard,
 )
-from trustnav_sim.expert import DROP_REASONS, ExpertConfig, ExpertFailure, ego_pose, world_to_ego
+from trustnav_sim.expert import (
+    DROP_REASONS,
+    ExpertConfig,
+    ExpertFailure,
+    ego_pose,
+    ego_rotation,
+    world_to_ego,
+)
 from trustnav_sim.materials import MATERIAL_NAMES
 from trustnav_sim.scene import (
     Scene,
@@ -274,7 +281,7 @@ def generate_samples(
                     "intrinsics": np.asarray(obs.intrinsics, dtype=np.float64),
                     "T_world_camera": T_world_camera,
                     "T_world_ego": ego_pose(start, yaw),
-                    "v0": world_to_ego(start + v0, start, yaw),
+                    "v0": v0 @ ego_rotation(yaw),  # a velocity: rotated, not moved
                     "goal": world_to_ego(goal, start, yaw),
                     "trajectory": world_to_ego(result.waypoints, start, yaw),
                     "scene_id": np.array(source.scene_id),

@@ -50,9 +50,8 @@ class ExpertConfig:
     # the path prefers open space, where both true and virtual obstacles are far.
     clearance_weight: float = 3.0
     clearance_scale_m: float = 0.3
-    virtual_band_m: float = (
-        0.5  # virtual obstacles fill this much of each unreliable ray before its surface
-    )
+    # Virtual obstacles fill this much [m] of each unreliable pixel's ray, before its true surface.
+    virtual_band_m: float = 0.5
     virtual_stride_px: int = 3  # unreliable pixels are subsampled on this grid
     cruise_speed_mps: float = 1.5
     max_accel_mps2: float = 1.5  # speed-profile acceleration along the path
