@@ -19,7 +19,8 @@ from trustnav import plugins
 app = typer.Typer(
     name="trustnav",
     help="trustnav: navigation backend for drones that must fly where their sensors lie.\n\n"
-    "`trustnav up` runs the router and the services; "
+    "`trustnav demo` flies the whole stack in the simulated warehouse; `trustnav up` runs the "
+    "router and the services; "
     "`trustnav keys`, `echo` and `pub` inspect a running bus.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
@@ -214,6 +215,91 @@ def _register(group: typer.Typer, plugin: plugins.Plugin, help_text: str) -> Non
 
     unavailable.__doc__ = f"{help_text} (unavailable here: {plugin.error})"
     group.command(plugin.name)(unavailable)
+
+
+def _point(text: str | None, name: str) -> tuple[float, float, float] | None:
+    if text is None:
+        return None
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise _fail(f"{name} must be x,y,z in metres, got {text!r}")
+    return values
+
+
+@app.command()
+def demo(
+    scene: Annotated[
+        Path | None, typer.Option("--scene", help="scene JSON (start/goal from its fields)")
+    ] = None,
+    start: Annotated[
+        str | None, typer.Option("--start", help="x,y,z [m] world ENU; overrides the scene's")
+    ] = None,
+    goal: Annotated[
+        str | None, typer.Option("--goal", help="x,y,z [m] world ENU; overrides the scene's")
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="seed of the generated demo hall")] = 0,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="run folder (default runs/<time>)")
+    ] = None,
+    vehicles: Annotated[
+        int, typer.Option("--vehicles", min=1, max=4, help="vehicles flying at once")
+    ] = 1,
+    timeout: Annotated[
+        float, typer.Option("--timeout", help="[s] give up on the goal after this long")
+    ] = 240.0,
+    camera_rate: Annotated[
+        float, typer.Option("--camera-rate", help="[Hz] simulated camera rate")
+    ] = 8.0,
+    kill: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--kill", help="SERVICE@SECONDS: kill a service mid-flight (resilience check)"
+        ),
+    ] = None,
+) -> None:
+    """Fly the whole stack through a simulated warehouse with glass and mirrors: router, sim vehicle,
+    sim camera, reliability, mapping, planner, gateway and recorder as separate processes; arm, take
+    off, fly to the goal by receding-horizon replanning, land; write flight.mcap, summary.json and
+    report.png into the run folder."""
+    from trustnav.demo.run import DemoConfig, DemoError, run_demo
+
+    kills = []
+    for item in kill or []:
+        service, _, after = item.partition("@")
+        try:
+            kills.append((service, float(after)))
+        except ValueError:
+            raise _fail(f"--kill takes SERVICE@SECONDS, got {item!r}") from None
+    config = DemoConfig(
+        scene_file=scene,
+        seed=seed,
+        start=_point(start, "--start"),
+        goal=_point(goal, "--goal"),
+        out_dir=out,
+        vehicles=vehicles,
+        timeout_s=timeout,
+        camera_rate_hz=camera_rate,
+        kill=kills,
+    )
+    try:
+        summaries = run_demo(config, progress=lambda text: typer.secho(text, err=True, fg="cyan"))
+    except DemoError as error:
+        raise _fail(str(error), code=1) from None
+    for s in summaries:
+        typer.echo(
+            f"{s['namespace']}: {'reached' if s['reached'] else 'NOT REACHED'}, "
+            f"{'CONTACT with true geometry' if s['contact'] else 'no contact'}, "
+            f"min clearance {s['min_clearance_m']:.2f} m, path {s['path_length_m']:.1f} m, "
+            f"flight {s['flight_time_s']:.0f} s, replanning {s['replan_hz']:.1f} Hz"
+        )
+        for service, info in s["services"].items():
+            latency = ", ".join(f"{k} p50 {v['p50']:.0f} ms" for k, v in info["latency_ms"].items())
+            typer.echo(f"    {service:16s} {latency}")
+    if not all(s["reached"] and not s["contact"] for s in summaries):
+        raise typer.Exit(1)
 
 
 # ------------------------------------------------------------------------------------------

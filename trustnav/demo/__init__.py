@@ -1,0 +1,1 @@
+"""`trustnav demo`: the whole stack flying a simulated quadrotor through a warehouse with glass."""

@@ -1,0 +1,186 @@
+"""What a demo flight measured, from what was seen on the bus, against the TRUE scene.
+
+Pure functions over recorded states, plans and statuses; the plot shows the flight at a glance.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from trustnav_schemas.messages import (
+    ReliabilityMap,
+    RgbdFrame,
+    ServiceStatus,
+    Trajectory,
+    VehicleState,
+)
+
+VEHICLE_RADIUS_M = 0.2
+
+
+@dataclass
+class FlightLog:
+    """Everything the demo keeps of one vehicle's flight (times are epoch ns)."""
+
+    namespace: str
+    states: list[VehicleState] = field(default_factory=list)
+    plans: list[Trajectory] = field(default_factory=list)
+    snapshots: list[tuple[RgbdFrame, ReliabilityMap]] = field(default_factory=list)
+    statuses: dict[tuple[str, str], ServiceStatus] = field(default_factory=dict)
+    goal_sent_ns: int | None = None
+    reached_ns: int | None = None
+    events: list[str] = field(default_factory=list)
+
+
+def flown_positions(
+    log: FlightLog, since_ns: int | None = None, until_ns: int | None = None
+) -> np.ndarray:
+    """(N, 3) world positions of the states between ``since_ns`` and ``until_ns``."""
+    rows = [
+        s.pose.position
+        for s in log.states
+        if (since_ns is None or s.stamp_ns >= since_ns)
+        and (until_ns is None or s.stamp_ns <= until_ns)
+    ]
+    return np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+
+
+def path_length(points: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
+
+
+def service_summary(statuses: dict[tuple[str, str], ServiceStatus]) -> dict:
+    """Per service: instances, state, latencies (p50/p95 ms), counters, input/output rates."""
+    out: dict[str, dict] = {}
+    for (service, instance), status in sorted(statuses.items()):
+        entry = out.setdefault(
+            service, {"instances": [], "latency_ms": {}, "rates_hz": {}, "counters": {}}
+        )
+        entry["instances"].append(
+            {"instance": instance, "state": status.state, "uptime_s": round(status.uptime_s, 1)}
+        )
+        for name, stats in status.latencies_ms.items():
+            entry["latency_ms"][name] = {"p50": round(stats.p50, 2), "p95": round(stats.p95, 2)}
+        for key, stream in status.streams.items():
+            if "/status/" not in key:
+                entry["rates_hz"][f"{stream.direction}:{key.split('/', 2)[-1]}"] = round(
+                    stream.rate_hz, 2
+                )
+        entry["counters"].update(status.counters)
+    return out
+
+
+def summarise(
+    log: FlightLog,
+    distance_fn,
+    goal: tuple[float, float, float],
+    tolerance_m: float,
+    duration_s: float,
+) -> dict:
+    """The demo's summary.json for one vehicle. ``distance_fn``: (N, 3) -> true signed distance."""
+    airborne = flown_positions(log, since_ns=log.goal_sent_ns, until_ns=log.reached_ns)
+    clearance = distance_fn(airborne) if len(airborne) else np.array([np.inf])
+    final = flown_positions(log)[-1] if log.states else np.full(3, np.nan)
+    flight_s = (
+        (log.reached_ns or (log.states[-1].stamp_ns if log.states else 0)) - (log.goal_sent_ns or 0)
+    ) / 1e9
+    plans = [p for p in log.plans if log.goal_sent_ns is None or p.stamp_ns >= log.goal_sent_ns]
+    return {
+        "reached": log.reached_ns is not None,
+        "contact": bool(float(np.min(clearance)) < VEHICLE_RADIUS_M),
+        "min_clearance_m": round(float(np.min(clearance)), 3),
+        "duration_s": round(duration_s, 1),
+        "flight_time_s": round(max(flight_s, 0.0), 1),
+        "path_length_m": round(path_length(airborne), 2),
+        "final_goal_distance_m": round(float(np.linalg.norm(final - np.asarray(goal))), 2),
+        "goal_tolerance_m": tolerance_m,
+        "replan_hz": round(len(plans) / flight_s, 2) if flight_s > 0 else 0.0,
+        "degraded_plans": sum(1 for p in plans if p.degraded),
+        "services": service_summary(log.statuses),
+        "events": log.events,
+    }
+
+
+def plot(path, scene, logs: list[FlightLog], summaries: list[dict]) -> None:
+    """report.png: top-down true scene with hazards, flown paths, plans over time, and the
+    camera with its reliability map at a few moments."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Polygon
+
+    colours = {
+        "diffuse": "#9e9e9e",
+        "glass": "#29b6f6",
+        "mirror": "#ab47bc",
+        "glossy": "#ffe082",
+        "emitter": "#ff7043",
+    }
+    snapshots = [snap for log in logs for snap in log.snapshots][:4]
+    fig = plt.figure(figsize=(14, 9 if snapshots else 6), constrained_layout=True)
+    grid = fig.add_gridspec(3 if snapshots else 1, max(4, len(snapshots)))
+    ax = fig.add_subplot(grid[:2, :] if snapshots else grid[0, :])
+    (x0, y0, _), (x1, y1, _) = scene.bounds
+    ax.add_patch(
+        Polygon([(x0, y0), (x1, y0), (x1, y1), (x0, y1)], closed=True, fill=False, lw=2, ec="k")
+    )
+    for box in sorted(scene.boxes, key=lambda b: b.material != "glossy"):
+        c, s = np.cos(box.yaw), np.sin(box.yaw)
+        hx, hy = box.size[0] / 2, box.size[1] / 2
+        corners = [
+            (box.center[0] + c * dx - s * dy, box.center[1] + s * dx + c * dy)
+            for dx, dy in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))
+        ]
+        material = str(box.material.value if hasattr(box.material, "value") else box.material)
+        ax.add_patch(
+            Polygon(
+                corners,
+                closed=True,
+                fc=colours.get(material, "#9e9e9e"),
+                ec="k" if material in ("glass", "mirror") else "none",
+                lw=1.5,
+                alpha=0.45 if material == "glossy" else 0.9,
+            )
+        )
+    for i, log in enumerate(logs):
+        for plan in log.plans[:: max(1, len(log.plans) // 40)]:
+            ax.plot(plan.waypoints[:, 0], plan.waypoints[:, 1], color="#66bb6a", lw=0.6, alpha=0.5)
+        flown = flown_positions(log)
+        if len(flown):
+            ax.plot(
+                flown[:, 0],
+                flown[:, 1],
+                color=("#d32f2f", "#1565c0")[i % 2],
+                lw=2.5,
+                label=f"{log.namespace} flown",
+            )
+    if scene.start:
+        ax.plot(*scene.start[:2], "D", color="#fdd835", ms=11, mec="k", label="start")
+    if scene.goal:
+        ax.plot(*scene.goal[:2], "o", color="#43a047", ms=12, mec="k", label="goal")
+    for material, colour in colours.items():
+        ax.plot([], [], "s", color=colour, ms=10, label=material)
+    ax.plot([], [], color="#66bb6a", lw=1, label="planned (over time)")
+    ax.set_aspect("equal")
+    ax.set_xlim(x0 - 0.3, x1 + 0.3)
+    ax.set_ylim(y0 - 0.3, y1 + 0.3)
+    ax.set_xlabel("x east [m]")
+    ax.set_ylabel("y north [m]")
+    headline = "; ".join(
+        f"{log.namespace}: {'REACHED' if s['reached'] else 'NOT reached'}, "
+        f"{'CONTACT' if s['contact'] else 'no contact'}, min clearance {s['min_clearance_m']:.2f} m, "
+        f"{s['path_length_m']:.1f} m in {s['flight_time_s']:.0f} s"
+        for log, s in zip(logs, summaries, strict=True)
+    )
+    ax.set_title(f"{scene.name} (true geometry, top-down): {headline}", fontsize=10)
+    ax.legend(loc="upper left", fontsize=8, ncol=2, framealpha=0.8)
+    for j, (frame, rel) in enumerate(snapshots):
+        image_ax = fig.add_subplot(grid[2, j])
+        image_ax.imshow(frame.rgb)
+        image_ax.imshow(rel.as_float(), cmap="RdYlGn", vmin=0, vmax=1, alpha=0.45)
+        x, y, _ = frame.T_world_camera.position
+        image_ax.set_title(f"camera at ({x:.1f}, {y:.1f}): red = unreliable", fontsize=8)
+        image_ax.axis("off")
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
