@@ -76,7 +76,7 @@ def test_outside_map_is_free_and_flat() -> None:
     far = torch.tensor([[10.0, 10.0, 10.0]], requires_grad=True)
     value = grid.lookup(far)
     value.sum().backward()
-    assert float(value) == pytest.approx(1.5)
+    assert float(value.detach()) == pytest.approx(1.5)
     assert torch.all(far.grad == 0)
     assert grid.outside_fraction(far) == 1.0
 

@@ -26,11 +26,15 @@ class DenoiserConfig:
     # Trajectory
     horizon: int = 32  # H waypoints
     dt_s: float = 0.1  # time between waypoints [s]
-    # Temporal U-Net: one level per entry of down_dims, each halves the length.
-    down_dims: tuple[int, ...] = (32, 64, 128)
+    # Temporal U-Net: one level per entry of down_dims, each halves the length. The default
+    # (~0.4M parameters) is sized for the 50 ms budget of a K=16, 10-step guided plan on 2 CPU
+    # cores (a 5M-parameter U-Net takes ~180 ms). Measured per forward at K=16, one thread: the
+    # (32, 64, 128) variant (1.25M) was 3x slower than this; ONNX Runtime was not faster than eager
+    # and torch.compile took minutes to warm up (see bench.py).
+    down_dims: tuple[int, ...] = (16, 32, 64)
     kernel_size: int = 5
-    n_groups: int = 8  # GroupNorm groups in every conv block
-    time_embed_dim: int = 64
+    n_groups: int = 4  # GroupNorm groups in every conv block
+    time_embed_dim: int = 32
     cond_embed_dim: int = 64  # FiLM conditioning vector (timestep + v0 + goal) width
     # Bottleneck cross-attention over the observation tokens.
     image_token_dim: int = 256  # C_I
@@ -120,14 +124,17 @@ class SinusoidalPosEmb(nn.Module):
 
 
 class Conv1dBlock(nn.Module):
-    """Conv1d -> GroupNorm -> Mish. (B, C_in, L) -> (B, C_out, L)."""
+    """Conv1d -> GroupNorm -> SiLU. (B, C_in, L) -> (B, C_out, L).
+
+    SiLU instead of Diffusion Policy's Mish: same shape of curve, but torch's CPU Mish kernel was
+    20-30x slower than SiLU at these sizes."""
 
     def __init__(self, c_in: int, c_out: int, kernel_size: int, n_groups: int) -> None:
         super().__init__()
         self.block = nn.Sequential(
             nn.Conv1d(c_in, c_out, kernel_size, padding=kernel_size // 2),
             nn.GroupNorm(n_groups, c_out),
-            nn.Mish(),
+            nn.SiLU(),
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -147,7 +154,7 @@ class ConditionalResidualBlock1D(nn.Module):
         super().__init__()
         self.first = Conv1dBlock(c_in, c_out, kernel_size, n_groups)
         self.second = Conv1dBlock(c_out, c_out, kernel_size, n_groups)
-        self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out))
+        self.film = nn.Sequential(nn.SiLU(), nn.Linear(cond_dim, 2 * c_out))
         self.residual = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
@@ -209,12 +216,12 @@ class ConditionalUnet1D(nn.Module):
         self.time_embed = nn.Sequential(
             SinusoidalPosEmb(c.time_embed_dim),
             nn.Linear(c.time_embed_dim, 2 * c.time_embed_dim),
-            nn.Mish(),
+            nn.SiLU(),
             nn.Linear(2 * c.time_embed_dim, c.time_embed_dim),
         )
         # v0 and goal are small metric vectors; an MLP lets FiLM use them non-linearly.
         self.state_embed = nn.Sequential(
-            nn.Linear(6, cond_dim), nn.Mish(), nn.Linear(cond_dim, cond_dim)
+            nn.Linear(6, cond_dim), nn.SiLU(), nn.Linear(cond_dim, cond_dim)
         )
         self.cond_proj = nn.Linear(c.time_embed_dim + cond_dim, cond_dim)
 
@@ -276,10 +283,12 @@ class ConditionalUnet1D(nn.Module):
         b = sample.shape[0]
         if not torch.is_tensor(timestep):
             timestep = torch.tensor([timestep], dtype=torch.long, device=sample.device)
-        timestep = timestep.reshape(-1).expand(b) if timestep.numel() == 1 else timestep
+        timestep = timestep.reshape(-1)
         state = torch.cat([v0, goal], dim=-1)
-        if state.shape[0] != b:
-            state = state.expand(b, -1)
+        # One step and one observation for all K candidates: FiLM is computed once and broadcast.
+        if timestep.numel() != 1 or state.shape[0] != 1:
+            timestep = timestep.expand(b) if timestep.numel() == 1 else timestep
+            state = state.expand(b, -1) if state.shape[0] == 1 else state
         cond = self.cond_proj(
             torch.cat([self.time_embed(timestep), self.state_embed(state)], dim=-1)
         )

@@ -50,12 +50,14 @@ class NoiseScheduleConfig:
             prediction_type="epsilon",
         )
 
-    def ddim(self) -> DDIMScheduler:
+    def ddim(self, clip_sample_range: float | None = None) -> DDIMScheduler:
+        """clip_sample_range: bound on the predicted x0 in normalised units (None: unbounded)."""
         # "trailing" spacing starts few-step sampling at t = T-1 (pure noise), not at T - T/steps.
         return DDIMScheduler(
             num_train_timesteps=self.num_train_timesteps,
             beta_schedule=self.beta_schedule,
-            clip_sample=False,
+            clip_sample=clip_sample_range is not None,
+            clip_sample_range=1.0 if clip_sample_range is None else clip_sample_range,
             prediction_type="epsilon",
             timestep_spacing="trailing",
             set_alpha_to_one=True,
@@ -75,6 +77,10 @@ class SamplerConfig:
     guidance_scale: float = 0.3  # s
     anisotropy: tuple[float, float, float] = (1.0, 1.0, 0.5)  # A = [a_x, a_y, a_z]
     max_guidance_step_m: float = 0.3  # per-waypoint cap of one guidance step [m], keeps s stable
+    # Bound on x0_hat in normalised units. Wider than the training range [-1, 1] so guidance can
+    # leave it, bounded so that a poor epsilon at high noise (x0_hat = (x_t - ...) / sqrt(abar_t),
+    # abar_t ~ 0) cannot fling waypoints hundreds of metres away.
+    clip_sample_range: float = 1.5
     costs: CostConfig = field(default_factory=CostConfig)
 
     def __post_init__(self) -> None:
@@ -97,6 +103,10 @@ class SamplerConfig:
             raise ValueError(f"guidance_scale must be finite and >= 0, got {self.guidance_scale}")
         if len(self.anisotropy) != 3 or any(not math.isfinite(a) or a < 0 for a in self.anisotropy):
             raise ValueError(f"anisotropy must be three finite values >= 0, got {self.anisotropy}")
+        if not (math.isfinite(self.clip_sample_range) and self.clip_sample_range >= 1.0):
+            raise ValueError(
+                f"clip_sample_range must be finite and >= 1, got {self.clip_sample_range}"
+            )
         if not self.max_guidance_step_m > 0:
             raise ValueError(f"max_guidance_step_m must be > 0, got {self.max_guidance_step_m}")
 
@@ -155,7 +165,7 @@ class GuidedSampler:
         )
         self.normalizer = normalizer
         self.config = config
-        self.scheduler = schedule.ddim()
+        self.scheduler = schedule.ddim(config.clip_sample_range)
         self.num_train_timesteps = schedule.num_train_timesteps
         self._alphas_cumprod = self.scheduler.alphas_cumprod.to(torch.float32)
         # metric step [m] -> normalised step, per channel
@@ -245,6 +255,7 @@ class GuidedSampler:
             return self.scheduler.step(eps, t, x, eta=cfg.eta, generator=generator).prev_sample
         abar = self._alphas_cumprod[t]
         x0_hat = (x - (1 - abar).sqrt() * eps) / abar.sqrt()
+        x0_hat = x0_hat.clamp(-cfg.clip_sample_range, cfg.clip_sample_range)
         step_norm = self._guidance_step(x0_hat, goal, cost_inputs)
         if self.normalizer.representation == "ego":
             x0_star = x0_hat - step_norm

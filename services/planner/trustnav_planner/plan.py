@@ -1,0 +1,288 @@
+"""The planner's pure core: (vehicle state, goal, ESDF, reliability map) -> Trajectory message.
+
+No bus here: the service feeds it the newest inputs; every stale, missing, clipped or corrupted
+input ends up in the trajectory's warnings with degraded=True, never silently used.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+
+from trustnav_planner.checkpoint import PlannerCheckpoint
+from trustnav_planner.costs import EgoFrame, EsdfGrid, sanitize_layer
+from trustnav_planner.sampler import Conditioning, CostInputs, GuidedSampler, SamplerConfig
+from trustnav_schemas.concepts import TAU_SOFT
+from trustnav_schemas.messages import EsdfMap, Goal, ReliabilityMap, Trajectory, VehicleState
+
+logger = logging.getLogger(__name__)
+
+NAN_POLICIES = ("occupied", "refuse")
+
+
+class PlanningError(ValueError):
+    """The inputs cannot give a safe plan (e.g. a corrupted ESDF under nan_policy='refuse')."""
+
+
+@dataclass
+class PlannerConfig:
+    """Planning behaviour around the sampler."""
+
+    sampler: SamplerConfig = field(default_factory=SamplerConfig)
+    max_subgoal_m: float = 3.5  # a farther goal is replaced by the point this far along the way
+    stale_state_s: float = 0.5
+    stale_esdf_s: float = 2.0
+    stale_reliability_s: float = 1.0
+    esdf_nan: str = "occupied"  # non-finite voxels: "occupied" (degraded plan) or "refuse" (error)
+    warm_start: bool = True  # start from the previous plan for the same goal, shifted to now
+    fast_replan: bool = True  # with a warm start, use the sampler's fast_steps
+    max_outside_share: float = 0.25  # warn when more of the plan than this lies outside the map
+    threads: int = 1  # torch intra-op threads; more only hurts at these tensor sizes on shared CPUs
+    seed: int | None = None  # fixed sampling noise (tests, benchmarks); None: fresh each plan
+
+    def __post_init__(self) -> None:
+        if isinstance(self.sampler, dict):
+            self.sampler = SamplerConfig(**self.sampler)
+        for name in ("max_subgoal_m", "stale_state_s", "stale_esdf_s", "stale_reliability_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+        if self.esdf_nan not in NAN_POLICIES:
+            raise ValueError(f"esdf_nan must be one of {NAN_POLICIES}, got {self.esdf_nan!r}")
+        if not 0.0 <= self.max_outside_share <= 1.0:
+            raise ValueError(f"max_outside_share must be in [0, 1], got {self.max_outside_share}")
+        if self.threads < 1:
+            raise ValueError(f"threads must be >= 1, got {self.threads}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def shift_plan(
+    previous: Trajectory, now_ns: int, frame: EgoFrame, horizon: int, dt_s: float
+) -> np.ndarray | None:
+    """The previous plan resampled at now + i * dt (i < horizon) in the current ego frame, (H, 3);
+    past its end the last waypoint is held. None when the plan is entirely in the past."""
+    t_prev = (previous.stamp_ns - now_ns) * 1e-9 + np.arange(
+        previous.waypoints.shape[0]
+    ) * previous.dt_s
+    if t_prev[-1] <= 0:
+        return None
+    t_new = np.arange(horizon) * dt_s
+    world = np.stack(
+        [np.interp(t_new, t_prev, previous.waypoints[:, a]) for a in range(3)], axis=-1
+    )
+    return frame.to_ego(world)
+
+
+class Planner:
+    """A loaded checkpoint plus its sampler; one per thread (the sampler's scheduler is stateful)."""
+
+    def __init__(
+        self, checkpoint: PlannerCheckpoint, config: PlannerConfig, planner_id: str = "planner"
+    ) -> None:
+        self.checkpoint = checkpoint
+        self.config = config
+        self.planner_id = planner_id
+        self.model = checkpoint.model.eval()
+        self.sampler = GuidedSampler(
+            self.model, checkpoint.normalizer, checkpoint.schedule, config.sampler
+        )
+        torch.set_num_threads(config.threads)
+        self._generator = torch.Generator()
+        if config.seed is not None:
+            self._generator.manual_seed(config.seed)
+        else:
+            self._generator.seed()
+
+    @property
+    def horizon(self) -> int:
+        return self.model.config.horizon
+
+    @property
+    def dt_s(self) -> float:
+        return self.model.config.dt_s
+
+    def plan(
+        self,
+        state: VehicleState,
+        goal: Goal,
+        esdf: EsdfMap | None,
+        reliability: ReliabilityMap | None,
+        now_ns: int | None = None,
+        previous: Trajectory | None = None,
+    ) -> Trajectory:
+        """Plan from ``state`` towards ``goal``. ``previous``: the last plan, for a warm start.
+
+        Raises PlanningError only where no plan can be trusted (corrupted ESDF and esdf_nan='refuse')."""
+        start = time.perf_counter()
+        now_ns = time.time_ns() if now_ns is None else now_ns
+        cfg = self.config
+        warnings: list[str] = []
+        inputs = {"state": state.stamp_ns, "goal": goal.stamp_ns}
+
+        def age_s(stamp_ns: int) -> float:
+            return (now_ns - stamp_ns) * 1e-9
+
+        if age_s(state.stamp_ns) > cfg.stale_state_s:
+            warnings.append(
+                f"vehicle state is {age_s(state.stamp_ns):.2f} s old (> {cfg.stale_state_s} s)"
+            )
+        frame = EgoFrame(state.pose.position, state.pose.yaw())
+        goal_ego = np.asarray(frame.to_ego(np.asarray(goal.position, dtype=np.float64)))
+        # Scaled norm: a goal at 1e300 m must still give a direction, not inf * 0.
+        scale = float(np.abs(goal_ego).max())
+        distance = scale * float(np.linalg.norm(goal_ego / scale)) if scale > 0 else 0.0
+        if not math.isfinite(distance):
+            raise PlanningError(f"goal {goal.position} is not a finite point in the ego frame")
+        if distance > cfg.max_subgoal_m:
+            goal_ego = (goal_ego / scale) * (scale / distance) * cfg.max_subgoal_m
+            # Not a degradation: the far goal is reached through successive sub-goals.
+            logger.debug(
+                "goal %.1f m away clipped to a sub-goal at %.1f m", distance, cfg.max_subgoal_m
+            )
+        v0_ego = frame.rotate_to_ego(np.asarray(state.velocity, dtype=np.float64))
+
+        cost_inputs, esdf_warnings = self._cost_inputs(esdf, frame, now_ns)
+        warnings += esdf_warnings
+        if esdf is not None:
+            inputs["esdf"] = esdf.stamp_ns
+        image_tokens, reliability_tokens, rel_warnings = self._tokens(reliability, now_ns)
+        warnings += rel_warnings
+        if reliability is not None:
+            inputs["reliability"] = reliability.stamp_ns
+
+        warm = None
+        if cfg.warm_start and previous is not None and previous.goal_id == goal.goal_id:
+            shifted = shift_plan(previous, now_ns, frame, self.horizon, self.dt_s)
+            if shifted is not None and np.isfinite(shifted).all():
+                warm = torch.from_numpy(shifted.astype(np.float32))
+        cond = Conditioning(
+            v0=torch.from_numpy(v0_ego.astype(np.float32)),
+            goal=torch.from_numpy(goal_ego.astype(np.float32)),
+            image_tokens=image_tokens,
+            reliability_tokens=reliability_tokens,
+        )
+        result = self.sampler.sample(
+            cond,
+            cost_inputs,
+            fast=warm is not None and cfg.fast_replan,
+            warm_start=warm,
+            generator=self._generator,
+        )
+        candidates_ego = result.candidates.numpy().astype(np.float64)
+        if not np.isfinite(candidates_ego).all():
+            raise PlanningError("the sampler produced non-finite waypoints (corrupted checkpoint?)")
+        warnings += self._safety_warnings(result.candidates[result.best], cost_inputs)
+        candidates = frame.to_world(candidates_ego).astype(np.float32)
+        waypoints = candidates[result.best]
+        velocities = np.gradient(waypoints, self.dt_s, axis=0).astype(np.float32)
+        terms = result.costs.row(result.best)
+        terms.update(subgoal_distance_m=float(np.linalg.norm(goal_ego)), goal_distance_m=distance)
+        return Trajectory(
+            stamp_ns=state.stamp_ns,
+            planner=self.planner_id,
+            goal_id=goal.goal_id,
+            dt_s=self.dt_s,
+            waypoints=waypoints,
+            velocities=velocities,
+            candidates=candidates,
+            candidate_costs=result.costs.total.numpy().astype(np.float32),
+            chosen=result.best,
+            cost_terms=terms,
+            inputs=inputs,
+            latency_ms=(time.perf_counter() - start) * 1e3,
+            degraded=bool(warnings),
+            warnings=warnings,
+        )
+
+    def _cost_inputs(
+        self, esdf: EsdfMap | None, frame: EgoFrame, now_ns: int
+    ) -> tuple[CostInputs, list[str]]:
+        cfg = self.config
+        if esdf is None:
+            return CostInputs(frame=frame), [
+                "no ESDF: planned without obstacle or perception costs"
+            ]
+        warnings = []
+        age = (now_ns - esdf.stamp_ns) * 1e-9
+        if age > cfg.stale_esdf_s:
+            warnings.append(f"ESDF is {age:.2f} s old (> {cfg.stale_esdf_s} s)")
+        layers = {}
+        for name in ("hard", "soft"):
+            layer, n_bad = sanitize_layer(getattr(esdf, name), esdf.resolution_m)
+            if n_bad:
+                if cfg.esdf_nan == "refuse":
+                    raise PlanningError(
+                        f"ESDF {name} layer has {n_bad} non-finite voxel(s); refusing to plan"
+                    )
+                warnings.append(
+                    f"ESDF {name} layer: {n_bad} non-finite voxel(s) treated as occupied"
+                )
+            layers[name] = EsdfGrid(
+                layer, esdf.origin, esdf.resolution_m, esdf.truncation_m, name=f"esdf.{name}"
+            )
+        return CostInputs(frame=frame, hard=layers["hard"], soft=layers["soft"]), warnings
+
+    def _tokens(
+        self, reliability: ReliabilityMap | None, now_ns: int
+    ) -> tuple[torch.Tensor | None, torch.Tensor | None, list[str]]:
+        """F_I and F_S for the model; neutral stand-ins (zero features, uniform doubtful map) with a
+        warning when the map is missing or does not fit the model."""
+        mc = self.model.config
+        warnings = []
+        image = rel = None
+        if reliability is not None:
+            age = (now_ns - reliability.stamp_ns) * 1e-9
+            if age > self.config.stale_reliability_s:
+                warnings.append(
+                    f"reliability map is {age:.2f} s old (> {self.config.stale_reliability_s} s)"
+                )
+            image, rel = reliability.image_tokens, reliability.reliability_tokens
+            expected_i, expected_s = (
+                (mc.n_image_tokens, mc.image_token_dim),
+                (mc.n_reliability_tokens, mc.reliability_token_dim),
+            )
+            if image.shape != expected_i or (mc.use_reliability and rel.shape != expected_s):
+                warnings.append(
+                    f"reliability map tokens F_I {image.shape} / F_S {rel.shape} do not fit the model's "
+                    f"{expected_i} / {expected_s}: planned with neutral tokens"
+                )
+                image = rel = None
+            elif not (np.isfinite(image).all() and np.isfinite(rel).all()):
+                warnings.append(
+                    "reliability map tokens are not finite: planned with neutral tokens"
+                )
+                image = rel = None
+        else:
+            warnings.append("no reliability map: planned with neutral image and reliability tokens")
+        if image is None:
+            image = np.zeros((mc.n_image_tokens, mc.image_token_dim), np.float32)
+            # F_S of a uniform map at tau_s: "doubtful everywhere", neither trusted nor an obstacle.
+            rel = np.full((mc.n_reliability_tokens, mc.reliability_token_dim), TAU_SOFT, np.float32)
+        image_t = torch.from_numpy(np.asarray(image, dtype=np.float32)) if mc.use_image else None
+        rel_t = torch.from_numpy(np.asarray(rel, dtype=np.float32)) if mc.use_reliability else None
+        return image_t, rel_t, warnings
+
+    def _safety_warnings(self, chosen_ego: torch.Tensor, cost_inputs: CostInputs) -> list[str]:
+        """Report (never hide) a chosen plan that enters an obstacle or leaves the known map."""
+        warnings = []
+        if cost_inputs.hard is None:
+            return warnings
+        world = cost_inputs.frame.to_world(chosen_ego.to(torch.float32))
+        clearance = float(cost_inputs.hard.lookup(world).min()) - self.config.sampler.costs.radius_m
+        if clearance < 0:
+            warnings.append(
+                f"chosen plan comes {-clearance:.2f} m inside the vehicle radius of a hard obstacle"
+            )
+        outside = cost_inputs.hard.outside_fraction(world)
+        if outside > self.config.max_outside_share:
+            warnings.append(
+                f"{outside:.0%} of the plan lies outside the mapped volume (treated as free)"
+            )
+        return warnings
