@@ -13,7 +13,13 @@ from trustnav_bus import Node, RequestError
 from trustnav_mapping.synthetic import BoxWorld, intrinsics_for, look_at
 from trustnav_schemas import keys
 from trustnav_schemas.geometry import Intrinsics, Pose
-from trustnav_schemas.messages import DistanceQuery, EsdfMap, ReliabilityMap, RgbdFrame
+from trustnav_schemas.messages import (
+    DistanceQuery,
+    EsdfMap,
+    ReliabilityMap,
+    RgbdFrame,
+    VehicleState,
+)
 
 NS = "uav1"
 INSTANCE = "mapping-test"
@@ -149,4 +155,25 @@ def test_service_maps_answers_queries_and_rejects_bad_input(mapping_service, bus
             statuses[-1].streams[camera].decode_errors + statuses[-1].streams[camera].dropped >= 3
         )
         assert counter("frames_depth_only") >= 1
+
+        # The grid follows the vehicle state (fresh and near the camera), not the camera.
+        vehicle = EYE + np.array([0.55, 0.0, 0.0])
+        state = VehicleState.example().model_copy(
+            update={"stamp_ns": time.time_ns(), "pose": Pose(position=tuple(vehicle))}
+        )
+        node.publisher(keys.VEHICLE_STATE.at(NS)).put(state)
+        time.sleep(0.2)
+        followed, followed_map = frame_and_map(5)
+        reliability.put(followed_map)
+        frames.put(followed)
+        assert wait_until(lambda: maps[-1].source_frame_id == 5, timeout=10)
+        expected = (np.floor(vehicle / 0.1) - np.array([40, 40, 15]) + 0.5) * 0.1
+        np.testing.assert_allclose(maps[-1].origin, expected, atol=1e-6)
+
+        # A replay that starts over: stamps jump back, the map is reset and mapping goes on.
+        restarted, restarted_map = frame_and_map(6, stamp_ns=1_600_000_000_000_000_000)
+        reliability.put(restarted_map)
+        frames.put(restarted)
+        assert wait_until(lambda: maps[-1].source_frame_id == 6, timeout=10)
+        assert wait_until(lambda: counter("source_restarts") == 1)
         assert mapping_service.poll() is None

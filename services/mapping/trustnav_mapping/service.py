@@ -69,11 +69,8 @@ class NamespaceMapper:
         self.namespace = namespace
         self.settings = settings
         self.core = MappingCore(settings.mapping)
-        self.gate = PoseGate(
-            settings.max_speed_mps,
-            settings.max_rate_rad_s,
-            confirm_frames=settings.relocalise_frames,
-        )
+        self.gate = self._new_gate()
+        self._last_stamp_ns: int | None = None
         self.reliability = ReliabilityBuffer()
         self._state: tuple[VehicleState, float] | None = None
         self._esdf: LocalEsdf | None = None
@@ -83,6 +80,10 @@ class NamespaceMapper:
         node.subscribe(keys.VEHICLE_STATE.at(namespace), self._on_state, queue_size=4)
         self.publisher = node.publisher(keys.MAPPING_ESDF.at(namespace))
         node.queryable(keys.MAPPING_QUERY.at(namespace), self.answer)
+
+    def _new_gate(self) -> PoseGate:
+        s = self.settings
+        return PoseGate(s.max_speed_mps, s.max_rate_rad_s, confirm_frames=s.relocalise_frames)
 
     def _on_state(self, state: VehicleState) -> None:
         self._state = (state, time.monotonic())
@@ -103,6 +104,13 @@ class NamespaceMapper:
         if problem:
             self._reject("depth", f"frame {frame.frame_id}: {problem}")
             return False
+        if self._last_stamp_ns is not None and frame.stamp_ns < self._last_stamp_ns:
+            # The bus passes a big step back only when the source restarted (a replay looping):
+            # the old map's times and poses belong to another run.
+            log.warning("%s: camera stamps went back: source restarted, map reset", self.namespace)
+            self.node.stats.count("source_restarts")
+            self.core.reset()
+            self.gate = self._new_gate()
         T = frame.T_world_camera.matrix()
         decision = self.gate.check(T, frame.stamp_ns)
         if not decision.accept:
@@ -128,6 +136,7 @@ class NamespaceMapper:
         except ValueError as error:
             self._reject("frame", f"frame {frame.frame_id}: {error}")
             return False
+        self._last_stamp_ns = frame.stamp_ns
         self.node.stats.latency("update_ms").observe((time.perf_counter() - started) * 1e3)
         self.node.stats.count("frames_integrated")
         with self._lock:
