@@ -125,24 +125,25 @@ def plot(path, scene, logs: list[FlightLog], summaries: list[dict]) -> None:
     ax.add_patch(
         Polygon([(x0, y0), (x1, y0), (x1, y1), (x0, y1)], closed=True, fill=False, lw=2, ec="k")
     )
-    for box in sorted(scene.boxes, key=lambda b: b.material != "glossy"):
+    # Glossy floor first, panes last, so nothing hides a pane of glass.
+    for box in sorted(
+        scene.boxes, key=lambda b: (b.material != "glossy", b.material in ("glass", "mirror"))
+    ):
         c, s = np.cos(box.yaw), np.sin(box.yaw)
         hx, hy = box.size[0] / 2, box.size[1] / 2
         corners = [
             (box.center[0] + c * dx - s * dy, box.center[1] + s * dx + c * dy)
             for dx, dy in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))
         ]
-        material = str(box.material.value if hasattr(box.material, "value") else box.material)
-        ax.add_patch(
-            Polygon(
-                corners,
-                closed=True,
-                fc=colours.get(material, "#9e9e9e"),
-                ec="k" if material in ("glass", "mirror") else "none",
-                lw=1.5,
-                alpha=0.45 if material == "glossy" else 0.9,
-            )
-        )
+        material = str(getattr(box.material, "value", box.material))
+        colour = colours.get(material, "#9e9e9e")
+        if material == "emitter":  # lamps and skylights hang under the ceiling: outline only
+            ax.add_patch(Polygon(corners, closed=True, fill=False, ec=colour, lw=1.5, hatch="xx"))
+        elif material in ("glass", "mirror"):  # thin panes: a thick stroke so they show
+            ax.add_patch(Polygon(corners, closed=True, fc=colour, ec=colour, lw=4))
+        else:
+            alpha = 0.45 if material == "glossy" else 0.9
+            ax.add_patch(Polygon(corners, closed=True, fc=colour, ec="none", alpha=alpha))
     for i, log in enumerate(logs):
         for plan in log.plans[:: max(1, len(log.plans) // 40)]:
             ax.plot(plan.waypoints[:, 0], plan.waypoints[:, 1], color="#66bb6a", lw=0.6, alpha=0.5)
