@@ -57,6 +57,9 @@ from trustnav_sim.scene import (
 
 logger = logging.getLogger(__name__)
 
+#: [s] between manifest refreshes during a run (the full manifest is written at the end).
+MANIFEST_INTERVAL_S = 30.0
+
 #: Reasons a sampling attempt is dropped, beyond the expert's (DROP_REASONS).
 SAMPLING_DROPS = ("no_free_start", "no_free_goal")
 
@@ -449,9 +452,10 @@ def finished_record(
 
 
 def build_manifest(
-    directory: Path, config: DatasetConfig, scene_files: Path | None
+    directory: Path, config: DatasetConfig, scene_files: Path | None, version: str | None = None
 ) -> dict[str, Any]:
-    """The manifest over every finished shard record in directory/shards (any job's range)."""
+    """The manifest over every finished shard record in directory/shards (any job's range).
+    ``version``: the code version to record (default: ask git)."""
     records: list[ShardRecord] = []
     seconds = 0.0
     for path in sorted((directory / SHARDS_DIR).glob("shard-*.json")):
@@ -473,7 +477,7 @@ def build_manifest(
     return {
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,
-        "code_version": code_version(),
+        "code_version": version or code_version(),
         "created_unix_s": time.time(),
         "seed": config.seed,
         "resolution": [config.width, config.height],
@@ -530,12 +534,22 @@ def generate_dataset(
         logger.info(
             "generating %d shard(s), %d already finished", len(todo), len(sources) - len(todo)
         )
+    version = code_version()
+    last_write = time.monotonic()
+
+    def finished(record: ShardRecord) -> None:
+        # Resuming needs only the shard records; the manifest is refreshed now and then so that
+        # observers see progress, and written in full at the end.
+        nonlocal last_write
+        if time.monotonic() - last_write > MANIFEST_INTERVAL_S:
+            write_manifest(directory, build_manifest(directory, config, scene_files, version))
+            last_write = time.monotonic()
+        if on_shard:
+            on_shard(record, False)
+
     if workers <= 1 and executor is None:
         for source in todo:
-            record = generate_shard(directory, source, config)
-            write_manifest(directory, build_manifest(directory, config, scene_files))
-            if on_shard:
-                on_shard(record, False)
+            finished(generate_shard(directory, source, config))
     elif todo:
         pool = executor or ProcessPoolExecutor(
             workers, mp_context=get_context("spawn"), initializer=_worker_init
@@ -543,14 +557,11 @@ def generate_dataset(
         try:
             futures = [pool.submit(_generate_shard_task, str(directory), s, config) for s in todo]
             for future in as_completed(futures):
-                record = future.result()
-                write_manifest(directory, build_manifest(directory, config, scene_files))
-                if on_shard:
-                    on_shard(record, False)
+                finished(future.result())
         finally:
             if executor is None:
                 pool.shutdown(cancel_futures=True)
-    manifest = build_manifest(directory, config, scene_files)
+    manifest = build_manifest(directory, config, scene_files, version)
     write_manifest(directory, manifest)
     return manifest
 
