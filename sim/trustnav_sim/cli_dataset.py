@@ -65,7 +65,7 @@ def generate(
         bool, typer.Option("--json", help="print the manifest's counts as one JSON object")
     ] = False,
 ) -> None:
-    """Generate a dataset: render, teacher map and expert trajectory per sample, one shard per scene.
+    """Generate a dataset: rendered views, teacher maps and expert trajectories, a shard per scene.
 
     An interrupted run resumes: finished shards are verified and kept. On a cluster, give every job
     the same options and its own --scene-start/--scenes range over one shared --out directory; the
@@ -148,8 +148,10 @@ def info(
     ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
 ) -> None:
-    """Verify a dataset and print its counts. Corrupted shards are listed with the reason and the
-    command exits with status 1 (readers skip them)."""
+    """Verify a dataset (manifest, every shard's sha256 and arrays) and print its counts.
+
+    Corrupted shards are listed with the reason and the command exits with status 1; readers
+    skip such shards."""
     from trustnav_schemas.dataset import DatasetError, open_dataset
 
     _configure_logging()
@@ -191,8 +193,10 @@ def preview(
         str | None, typer.Option("--split", help="train, val or test (default: all)")
     ] = None,
 ) -> None:
-    """Contact sheet: RGB | stereo depth | true depth | teacher map | top-down scene with start,
-    goal and expert path, one row per sample."""
+    """Write a contact sheet PNG of samples, one row each.
+
+    Columns: RGB | stereo depth | true depth | teacher map | top-down scene with start, goal and
+    expert path."""
     from trustnav_schemas.dataset import DatasetError, open_dataset
     from trustnav_sim.preview import contact_sheet
 
@@ -222,8 +226,9 @@ def bench_dataset(
     ] = 8,
     seed: Annotated[int, typer.Option("--seed", help="dataset seed", min=0)] = 0,
 ) -> None:
-    """Samples per second of dataset generation (render, stereo, teacher, expert, shard write) with
-    warm worker processes, into a temporary directory."""
+    """Samples per second of dataset generation with warm worker processes.
+
+    Times render, stereo, teacher, expert and shard writing into a temporary directory."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
