@@ -57,6 +57,9 @@ from trustnav_sim.scene import (
 
 logger = logging.getLogger(__name__)
 
+#: Scenes per block that is split into train/val/test in exact proportion.
+SPLIT_BLOCK = 20
+
 #: [s] between manifest refreshes during a run (the full manifest is written at the end).
 MANIFEST_INTERVAL_S = 30.0
 
@@ -169,11 +172,18 @@ def scene_seed(seed: int, index: int) -> int:
 
 
 def scene_split(seed: int, index: int, shares: tuple[float, float, float]) -> str:
-    """train/val/test for scene ``index``: a per-scene draw, so splits never share a scene and do
-    not depend on which range a job generates."""
-    u = np.random.default_rng([seed, index, 7]).random()
-    cumulative = np.cumsum(shares)
-    return SPLITS[min(int(np.searchsorted(cumulative, u, side="right")), 2)]
+    """train/val/test for scene ``index``. Every block of SPLIT_BLOCK consecutive scenes is split
+    in exact proportion by a permutation seeded with (seed, block): splits never share a scene,
+    match the shares closely even for small datasets, and do not depend on a job's range."""
+    block, slot = divmod(index, SPLIT_BLOCK)
+    exact = np.asarray(shares, dtype=float) * SPLIT_BLOCK
+    counts = np.floor(exact).astype(int)
+    # Largest remainders get the leftover slots, so the counts sum to the block size.
+    for k in np.argsort(-(exact - counts), kind="stable")[: SPLIT_BLOCK - counts.sum()]:
+        counts[k] += 1
+    labels = np.repeat(np.arange(3), counts)
+    order = np.random.default_rng([seed, block, 7]).permutation(SPLIT_BLOCK)
+    return SPLITS[int(labels[order[slot]])]
 
 
 def scene_sources(config: DatasetConfig, scene_files: Path | None = None) -> list[SceneSource]:

@@ -150,12 +150,11 @@ def test_manifest_errors_name_the_file_and_field(tiny, tmp_path):
 
 def test_split_is_by_scene(tiny):
     splits = [scene_split(3, i, (0.8, 0.1, 0.1)) for i in range(400)]
-    shares = {s: splits.count(s) / 400 for s in ("train", "val", "test")}
-    assert (
-        0.72 < shares["train"] < 0.88
-        and 0.05 < shares["val"] < 0.15
-        and 0.05 < shares["test"] < 0.15
-    )
+    for block in range(0, 400, 20):  # exact shares in every block of 20 consecutive scenes
+        chunk = splits[block : block + 20]
+        assert (chunk.count("train"), chunk.count("val"), chunk.count("test")) == (16, 2, 2)
+    assert splits != [scene_split(4, i, (0.8, 0.1, 0.1)) for i in range(400)]
+    assert {scene_split(3, i, (0.5, 0.25, 0.25)) for i in range(20)} == {"train", "val", "test"}
     manifest = read_manifest(tiny).raw
     scene_sets = [set(manifest["splits"][s]) for s in ("train", "val", "test")]
     assert sum(len(s) for s in scene_sets) == len(set().union(*scene_sets)) == 2
