@@ -165,3 +165,17 @@ def test_before_the_first_heartbeat_it_waits_without_a_link_lost_hold():
     assert sup.step(T0, flying(connected=False)).status == "waiting for the vehicle's heartbeat"
     assert sup.step(T0 + S, flying()).status == "holding: no plan"
     assert [d for d, _ in decisions(sup)] == ["hold"]
+
+
+def test_a_stale_position_estimate_brakes_once_and_holds():
+    sup = Supervisor()
+    sup.offer(line(), T0, flying())
+    assert sup.step(T0, flying()).action == "track"
+    decisions(sup)
+    stale = flying(position_age_s=0.8)
+    first = sup.step(T0 + S // 10, stale)
+    second = sup.step(T0 + S // 5, stale)
+    assert first.action == second.action == "hold"
+    assert first.status == "holding: position estimate older than 0.5 s"
+    assert np.allclose(first.hold_position, second.hold_position)
+    assert [d for d, _ in decisions(sup)] == ["brake"]

@@ -258,6 +258,7 @@ class Gateway:
                 armed=t.armed,
                 mode=t.mode,
                 flying=t.flying,
+                position_age_s=time.monotonic() - t.position_time_s,
             )
 
     def _take_plans(self, now_ns: int, vehicle: VehicleSnapshot) -> None:

@@ -33,6 +33,8 @@ class SupervisorConfig:
     brake_decel_mps2: deceleration assumed for the stopping point the hold flies to (2.5 stops the
         simulated vehicle from 1 m/s in 0.5 s without flying back; tune it per airframe).
     link_recovery_hold_s: after the link comes back the vehicle holds at least this long.
+    max_state_age_s: a position estimate older than this (telemetry stopped while heartbeats
+        have not yet timed out) is not flown on: brake and hold.
     """
 
     stale_after_s: float = 0.5
@@ -45,6 +47,7 @@ class SupervisorConfig:
     geofence_max: tuple[float, float, float] = (20.0, 20.0, 6.0)
     brake_decel_mps2: float = 2.5
     link_recovery_hold_s: float = 1.0
+    max_state_age_s: float = 0.5
 
     def __post_init__(self) -> None:
         for name in (
@@ -78,6 +81,7 @@ class VehicleSnapshot:
     """What the supervisor needs to know about the vehicle now (world ENU).
 
     flying: in the air and not taking off or landing (only then are setpoints streamed).
+    position_age_s: [s] since the position estimate was received.
     """
 
     position: np.ndarray
@@ -86,6 +90,7 @@ class VehicleSnapshot:
     armed: bool
     mode: str
     flying: bool
+    position_age_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -176,6 +181,7 @@ class Supervisor:
     _recovery_hold_until_ns: int = 0
     _tracking: bool = False
     _hold_reason: str = "no plan"
+    _state_stale: bool = False
 
     @property
     def plan(self) -> Plan | None:
@@ -265,6 +271,9 @@ class Supervisor:
         if not vehicle.flying:
             return self._idle("idle: on the ground, taking off or landing")
 
+        if vehicle.position_age_s > self.config.max_state_age_s:
+            return self._stale_state(now_ns, vehicle)
+        self._state_stale = False
         if now_ns < self._recovery_hold_until_ns:
             return self._holding(now_ns, vehicle, "link recovered")
         if self._plan is None:
@@ -290,6 +299,16 @@ class Supervisor:
             self._hold = None
             self._event(now_ns, "resume", "tracking a fresh plan", self._plan.stamp_ns)
         return Decision("track", "tracking", sample=now_sample)
+
+    def _stale_state(self, now_ns: int, vehicle: VehicleSnapshot) -> Decision:
+        """Telemetry stopped while heartbeats still count as alive: fly no plan on a stale state."""
+        reason = f"position estimate older than {self.config.max_state_age_s} s"
+        if not self._state_stale:
+            self._state_stale = True
+            stamp = self._plan.stamp_ns if self._plan is not None else None
+            self._plan, self._hold, self._tracking = None, None, False
+            self._event(now_ns, "brake", reason, stamp)
+        return self._holding(now_ns, vehicle, reason, announce=False)
 
     def _idle(self, status: str) -> Decision:
         self._plan, self._hold, self._tracking = None, None, False
