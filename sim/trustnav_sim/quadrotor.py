@@ -90,11 +90,6 @@ class QuadrotorParams:
     def max_thrust_n(self) -> float:
         return self.thrust_to_weight * self.mass_kg * GRAVITY
 
-    def drag_force(self, velocity: np.ndarray) -> np.ndarray:
-        """Aerodynamic drag [N] (3,) at world velocity [m/s] (3,)."""
-        v = np.asarray(velocity, dtype=float)
-        return -(self.drag_linear + self.drag_quadratic * float(np.linalg.norm(v))) * v
-
 
 @dataclass
 class QuadrotorState:
