@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 
 import torch
@@ -24,6 +25,7 @@ from trustnav_planner.representation import Normalizer, positions_grad_to_state_
 logger = logging.getLogger(__name__)
 
 BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
+BACKENDS = ("trace", "eager")
 
 
 @dataclass
@@ -81,6 +83,10 @@ class SamplerConfig:
     # leave it, bounded so that a poor epsilon at high noise (x0_hat = (x_t - ...) / sqrt(abar_t),
     # abar_t ~ 0) cannot fling waypoints hundreds of metres away.
     clip_sample_range: float = 1.5
+    # "trace": the denoiser is run through torch.jit.trace (traced once per batch shape, ~1-3 s);
+    # it halved the CPU time of a forward at K=16 against eager, whose per-module Python overhead
+    # dominates at these sizes. "eager": plain module calls.
+    backend: str = "trace"
     costs: CostConfig = field(default_factory=CostConfig)
 
     def __post_init__(self) -> None:
@@ -107,6 +113,8 @@ class SamplerConfig:
             raise ValueError(
                 f"clip_sample_range must be finite and >= 1, got {self.clip_sample_range}"
             )
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         if not self.max_guidance_step_m > 0:
             raise ValueError(f"max_guidance_step_m must be > 0, got {self.max_guidance_step_m}")
 
@@ -160,9 +168,9 @@ class GuidedSampler:
         config: SamplerConfig,
     ) -> None:
         self.model = model.eval()
-        self.denoise = (
-            model  # callable (x, t, v0, goal, context) -> eps; swappable for a compiled one
-        )
+        # callable (x, t, v0, goal, context) -> eps; tests swap in an analytic denoiser
+        self.denoise = self._network
+        self._traced: dict[tuple, torch.jit.ScriptModule] = {}
         self.normalizer = normalizer
         self.config = config
         self.scheduler = schedule.ddim(config.clip_sample_range)
@@ -171,6 +179,42 @@ class GuidedSampler:
         # metric step [m] -> normalised step, per channel
         self._to_normalized = torch.tensor(normalizer.scale, dtype=torch.float32)
         self._anisotropy = torch.tensor(config.anisotropy, dtype=torch.float32)
+
+    def _network(
+        self,
+        x: torch.Tensor,
+        t: torch.Tensor,
+        v0: torch.Tensor,
+        goal: torch.Tensor,
+        context: ObservationContext,
+    ) -> torch.Tensor:
+        if self.config.backend == "eager":
+            return self.model(x, t, v0, goal, context)
+        kv = [p for pair in (context.image, context.reliability) if pair is not None for p in pair]
+        key = (
+            tuple(x.shape),
+            tuple(v0.shape),
+            context.image is not None,
+            context.reliability is not None,
+            tuple(tuple(p.shape) for p in kv),
+        )
+        traced = self._traced.get(key)
+        if traced is None:
+            wrapper = _FlatContext(
+                self.model, context.image is not None, context.reliability is not None
+            )
+            start = time.perf_counter()
+            with warnings.catch_warnings():
+                # The shape branches it warns about are fixed per cache key by construction.
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                traced = torch.jit.trace(wrapper, (x, t, v0, goal, *kv), check_trace=False)
+            logger.info(
+                "traced the denoiser for batch %s in %.1f s",
+                tuple(x.shape),
+                time.perf_counter() - start,
+            )
+            self._traced[key] = traced
+        return traced(x, t, v0, goal, *kv)
 
     def timesteps(self, fast: bool, warm: bool) -> list[int]:
         """The DDIM timesteps of a plan. A warm start keeps the last ``fast_steps`` of a schedule
@@ -281,3 +325,26 @@ class GuidedSampler:
         norm = step_m.norm(dim=-1, keepdim=True)
         step_m = step_m * torch.clamp(cfg.max_guidance_step_m / norm.clamp_min(1e-12), max=1.0)
         return step_m * self._to_normalized
+
+
+class _FlatContext(torch.nn.Module):
+    """The denoiser with its observation context as flat tensors, which torch.jit.trace needs."""
+
+    def __init__(self, model: ConditionalUnet1D, has_image: bool, has_reliability: bool) -> None:
+        super().__init__()
+        self.model = model
+        self.has_image = has_image
+        self.has_reliability = has_reliability
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        t: torch.Tensor,
+        v0: torch.Tensor,
+        goal: torch.Tensor,
+        *kv: torch.Tensor,
+    ) -> torch.Tensor:
+        kv_list = list(kv)
+        image = (kv_list.pop(0), kv_list.pop(0)) if self.has_image else None
+        reliability = (kv_list.pop(0), kv_list.pop(0)) if self.has_reliability else None
+        return self.model(x, t, v0, goal, ObservationContext(image=image, reliability=reliability))

@@ -1,0 +1,162 @@
+"""Plan latency benchmark: full guided plans of K candidates from noise (default steps) and warm-
+started replans (fast steps), on a synthetic scene, through the same Planner.plan the service runs.
+
+Also reports what the fast setting costs in quality on that scene (chosen-candidate costs).
+"""
+
+from __future__ import annotations
+
+import logging
+import resource
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from trustnav_planner.checkpoint import PlannerCheckpoint, load_checkpoint
+from trustnav_planner.model import ConditionalUnet1D, DenoiserConfig, count_parameters
+from trustnav_planner.plan import Planner, PlannerConfig
+from trustnav_planner.representation import Normalizer
+from trustnav_planner.sampler import NoiseScheduleConfig, SamplerConfig
+from trustnav_schemas.geometry import Pose, quaternion_from_yaw
+from trustnav_schemas.messages import EsdfMap, Goal, ReliabilityMap, VehicleState
+
+logger = logging.getLogger(__name__)
+
+STAMP = 1_700_000_000_000_000_000
+
+
+@dataclass
+class BenchResult:
+    default_ms: list[float]
+    fast_ms: list[float]
+    k: int
+    steps: int
+    fast_steps: int
+    peak_rss_mb: float
+    parameters: int
+    quality: dict[str, dict[str, float]]
+
+    def to_json(self) -> dict:
+        """Exactly the fields of `trustnav bench planner --json`."""
+
+        def stats(values: list[float]) -> dict[str, float]:
+            return {
+                "p50": float(np.percentile(values, 50)),
+                "p95": float(np.percentile(values, 95)),
+            }
+
+        return {
+            "plan_ms": {"default": stats(self.default_ms), "fast": stats(self.fast_ms)},
+            "k": self.k,
+            "steps": {"default": self.steps, "fast": self.fast_steps},
+            "peak_rss_mb": self.peak_rss_mb,
+        }
+
+
+def random_checkpoint(config: DenoiserConfig | None = None) -> PlannerCheckpoint:
+    """An untrained default-size planner: the network cost is the same as a trained one's."""
+    torch.manual_seed(0)
+    config = config or DenoiserConfig()
+    t = np.arange(config.horizon) * config.dt_s
+    lines = np.stack([np.stack([v * t, y * t, 0.1 * t], -1) for v, y in ((0.5, -0.6), (1.5, 0.6))])
+    return PlannerCheckpoint(
+        ConditionalUnet1D(config), Normalizer.fit(lines, "ego"), NoiseScheduleConfig(), {}
+    )
+
+
+def synthetic_scene(
+    checkpoint: PlannerCheckpoint,
+) -> tuple[VehicleState, Goal, EsdfMap, ReliabilityMap]:
+    """A vehicle at 1.5 m facing +x, a goal 3 m ahead behind a pillar, an 8 x 8 x 3 m ESDF at 0.1 m."""
+    res, shape, origin = 0.1, (80, 80, 30), (-2.0, -4.0, 0.0)
+    axes = [origin[i] + res * np.arange(shape[i]) for i in range(3)]
+    x, y = np.meshgrid(axes[0], axes[1], indexing="ij")
+    pillar = np.hypot(x - 1.5, y) - 0.4
+    hard = np.broadcast_to(np.clip(pillar, -2, 2)[:, :, None], shape).astype(np.float16)
+    soft = np.broadcast_to(
+        np.clip(np.hypot(x - 1.5, y - 1.0) - 0.3, -2, 2)[:, :, None], shape
+    ).astype(np.float16)
+    state = VehicleState.example().model_copy(
+        update={
+            "stamp_ns": STAMP,
+            "pose": Pose(position=(0.0, 0.0, 1.5), orientation=quaternion_from_yaw(0.0)),
+        }
+    )
+    goal = Goal(stamp_ns=STAMP, goal_id=1, position=(3.0, 0.0, 1.5))
+    esdf = EsdfMap(
+        stamp_ns=STAMP,
+        source_frame_id=0,
+        origin=origin,
+        resolution_m=res,
+        truncation_m=2.0,
+        hard=hard,
+        soft=soft,
+        observed=np.ones(shape, np.uint8),
+        used_reliability=True,
+    )
+    mc = checkpoint.model.config
+    rng = np.random.default_rng(0)
+    rel = ReliabilityMap(
+        stamp_ns=STAMP,
+        camera="bench",
+        source_frame_id=0,
+        source_stamp_ns=STAMP,
+        reliability=np.full((48, 64), 230, np.uint8),
+        image_tokens=rng.normal(size=(mc.n_image_tokens, mc.image_token_dim)).astype(np.float16),
+        image_token_grid=(1, mc.n_image_tokens),
+        reliability_tokens=np.full(
+            (mc.n_reliability_tokens, mc.reliability_token_dim), 0.9, np.float16
+        ),
+        reliability_token_grid=(1, mc.n_reliability_tokens),
+        model_id="bench",
+    )
+    return state, goal, esdf, rel
+
+
+def run_bench(
+    checkpoint_dir: Path | None = None,
+    k: int = 16,
+    steps: int = 10,
+    fast_steps: int = 4,
+    repeats: int = 20,
+    warmup: int = 3,
+    threads: int = 1,
+) -> BenchResult:
+    """Time ``repeats`` default plans and as many warm-started fast replans 0.1 s later."""
+    torch.set_flush_denormal(True)
+    checkpoint = (
+        load_checkpoint(checkpoint_dir) if checkpoint_dir is not None else random_checkpoint()
+    )
+    sampler = SamplerConfig(num_candidates=k, steps=steps, fast_steps=fast_steps)
+    planner = Planner(
+        checkpoint, PlannerConfig(sampler=sampler, threads=threads, seed=0), planner_id="bench"
+    )
+    state, goal, esdf, rel = synthetic_scene(checkpoint)
+    later = state.model_copy(update={"stamp_ns": STAMP + 100_000_000})
+    default_ms, fast_ms = [], []
+    quality: dict[str, list[dict[str, float]]] = {"default": [], "fast": []}
+    for i in range(warmup + repeats):
+        t0 = time.perf_counter()
+        first = planner.plan(state, goal, esdf, rel, now_ns=STAMP)
+        t1 = time.perf_counter()
+        second = planner.plan(later, goal, esdf, rel, now_ns=STAMP + 100_000_000, previous=first)
+        t2 = time.perf_counter()
+        if i >= warmup:
+            default_ms.append((t1 - t0) * 1e3)
+            fast_ms.append((t2 - t1) * 1e3)
+            quality["default"].append(first.cost_terms)
+            quality["fast"].append(second.cost_terms)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    summary = {
+        name: {
+            term: float(np.mean([q[term] for q in rows]))
+            for term in ("total", "obs", "goal", "perc")
+        }
+        for name, rows in quality.items()
+    }
+    return BenchResult(
+        default_ms, fast_ms, k, steps, fast_steps, peak, count_parameters(checkpoint.model), summary
+    )

@@ -1,0 +1,225 @@
+"""Command-line entry points: `trustnav train|bench|service planner`.
+
+Imports fast (no torch or diffusers at module level); each command imports what it needs.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+logger = logging.getLogger(__name__)
+
+
+def _setup_logging(verbose: bool = False) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+
+
+def _read_json_object(path: Path, what: str) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise typer.BadParameter(f"{what} {path}: cannot read JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise typer.BadParameter(f"{what} {path}: expected a JSON object")
+    return data
+
+
+def train(
+    data: Annotated[
+        Path, typer.Option("--data", help="trustnav dataset directory (manifest.json, shards/).")
+    ],
+    out: Annotated[
+        Path,
+        typer.Option("--out", help="Checkpoint directory to write (resumed if it holds a run)."),
+    ],
+    representation: Annotated[
+        str,
+        typer.Option(
+            "--representation", help="Trajectory representation: 'ego' (absolute) or 'delta'."
+        ),
+    ] = "ego",
+    no_reliability: Annotated[
+        bool,
+        typer.Option(
+            "--no-reliability", help="No F_S cross-attention (the ablation); L_safe stays."
+        ),
+    ] = False,
+    visual_only: Annotated[
+        bool,
+        typer.Option(
+            "--visual-only", help="NoMaD-like baseline: image tokens only, no F_S and no L_safe."
+        ),
+    ] = False,
+    features: Annotated[
+        Path | None,
+        typer.Option(
+            "--features",
+            help="Directory of precomputed student features <split>.npz ('image_tokens' (N, N_I, C_I), "
+            "optional 'reliability_tokens'); default DATA/features.",
+        ),
+    ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="JSON object of TrainConfig fields (steps, lr, lambdas, denoiser, ...).",
+        ),
+    ] = None,
+    steps: Annotated[
+        int | None, typer.Option("--steps", min=1, help="Optimiser steps (overrides config).")
+    ] = None,
+    batch_size: Annotated[
+        int | None, typer.Option("--batch-size", min=1, help="Batch size per process.")
+    ] = None,
+    device: Annotated[
+        str | None, typer.Option("--device", help="torch device, e.g. cpu or cuda.")
+    ] = None,
+    threads: Annotated[int, typer.Option("--threads", min=1, help="torch intra-op threads.")] = 1,
+    resume: Annotated[
+        bool, typer.Option("--resume/--no-resume", help="Continue a run found in OUT.")
+    ] = True,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")] = False,
+) -> None:
+    """Train the planner's denoiser (DDPM loss + smoothness, origin, speed and L_safe terms) and write
+    safetensors weights and a JSON model card to OUT. Runs unchanged under torchrun."""
+    _setup_logging(verbose)
+    if no_reliability and visual_only:
+        raise typer.BadParameter(
+            "--no-reliability and --visual-only are different variants; pick one"
+        )
+    import torch
+
+    from trustnav_planner.train import TrainConfig
+    from trustnav_planner.train import train as run_train
+    from trustnav_schemas.dataset import DatasetError
+
+    torch.set_num_threads(threads)
+    torch.set_flush_denormal(True)
+    fields = _read_json_object(config, "config") if config is not None else {}
+    fields.update(representation=representation)
+    fields["variant"] = (
+        "visual-only" if visual_only else "no-reliability" if no_reliability else "full"
+    )
+    for name, value in (("steps", steps), ("batch_size", batch_size), ("device", device)):
+        if value is not None:
+            fields[name] = value
+    try:
+        train_config = TrainConfig.from_dict(fields)
+        result = run_train(train_config, data, out, features_dir=features, resume=resume)
+    except (DatasetError, FileNotFoundError, ValueError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(
+        json.dumps(
+            {
+                "out": str(result.out_dir),
+                "steps": result.steps,
+                "train_loss": result.train_loss,
+                "val_loss": result.val_loss,
+            }
+        )
+    )
+
+
+def bench(
+    checkpoint: Annotated[
+        Path | None,
+        typer.Option(
+            "--checkpoint",
+            help="Planner checkpoint directory; default an untrained default-size model.",
+        ),
+    ] = None,
+    k: Annotated[int, typer.Option("--k", min=1, help="Candidates per plan.")] = 16,
+    steps: Annotated[
+        int, typer.Option("--steps", min=1, help="Guided DDIM steps of a default plan.")
+    ] = 10,
+    fast_steps: Annotated[
+        int, typer.Option("--fast-steps", min=1, help="Steps of a warm-started replan.")
+    ] = 4,
+    repeats: Annotated[int, typer.Option("--repeats", min=2, help="Timed plans per setting.")] = 20,
+    threads: Annotated[int, typer.Option("--threads", min=1, help="torch intra-op threads.")] = 1,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
+) -> None:
+    """Plan latency for K candidates with guidance: from noise at the default steps and warm-started
+    at the fast steps (median, p95), and peak memory. The quality cost of the fast setting (mean
+    chosen-candidate costs on the benchmark scene) goes to stderr."""
+    _setup_logging()
+    from trustnav_planner.bench import run_bench
+
+    result = run_bench(
+        checkpoint, k=k, steps=steps, fast_steps=fast_steps, repeats=repeats, threads=threads
+    )
+    logger.info("denoiser parameters: %d, threads: %d", result.parameters, threads)
+    for name, costs in result.quality.items():
+        logger.info(
+            "%s plans, mean chosen costs: %s",
+            name,
+            ", ".join(f"{t} {v:.3f}" for t, v in costs.items()),
+        )
+    report = result.to_json()
+    if as_json:
+        typer.echo(json.dumps(report))
+        return
+    for name, stats in report["plan_ms"].items():
+        typer.echo(
+            f"{name} ({report['steps'][name]} steps, K={k}): p50 {stats['p50']:.1f} ms, p95 {stats['p95']:.1f} ms"
+        )
+    typer.echo(f"peak RSS {report['peak_rss_mb']:.0f} MB")
+
+
+def service(
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="JSON/TOML settings file with the fields of PlannerSettings: checkpoint, replan_hz, a "
+            "'planner' table (max_subgoal_m, stale_*_s, esdf_nan, sampler {...}) and a 'bus' table.",
+        ),
+    ] = None,
+    checkpoint: Annotated[
+        Path | None, typer.Option("--checkpoint", help="Planner checkpoint directory.")
+    ] = None,
+    namespace: Annotated[
+        list[str] | None,
+        typer.Option("--namespace", "-n", help="Vehicle namespace to plan for (repeatable)."),
+    ] = None,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")] = False,
+) -> None:
+    """Plan towards planner/goal from vehicle/state, mapping/esdf and reliability/map: publishes
+    planner/trajectory at the replan rate and on each new goal, and answers planner/plan."""
+    from trustnav_bus import SettingsError
+    from trustnav_planner.service import PlannerSettings, run
+
+    _setup_logging(verbose)
+    try:
+        settings = PlannerSettings.load(
+            config, checkpoint=checkpoint, bus={"namespaces": namespace or None}
+        )
+    except SettingsError as error:
+        raise typer.BadParameter(str(error)) from None
+    run(settings)
+
+
+def main() -> None:
+    """`python -m trustnav_planner.cli` for tests and containers (the root CLI is `trustnav`)."""
+    app = typer.Typer(add_completion=False, help="trustnav planner commands")
+    app.command("train")(train)
+    app.command("bench")(bench)
+    app.command("service")(service)
+    app()
+
+
+if __name__ == "__main__":
+    main()
