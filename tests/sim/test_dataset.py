@@ -273,3 +273,14 @@ def test_killed_generate_process_resumes_to_the_same_data(tmp_path):
         s.sha256 for s in read_manifest(fresh).shards
     ]
     assert len(open_dataset(out)) == 3
+
+
+def test_cluster_jobs_split_the_scene_range_into_one_dataset(tiny, tmp_path):
+    shared = tmp_path / "shared"
+    generate_dataset(shared, DatasetConfig(**{**TINY, "scene_start": 1, "scenes": 1}))
+    manifest = generate_dataset(shared, DatasetConfig(**{**TINY, "scene_start": 0, "scenes": 1}))
+    # Each job's manifest lists every finished shard in the directory, whichever job made it.
+    assert [s["scene_index"] for s in manifest["shards"]] == [0, 1]
+    assert [s["sha256"] for s in manifest["shards"]] == [
+        s.sha256 for s in read_manifest(tiny).shards
+    ]
