@@ -55,3 +55,12 @@ def test_query_interpolates_and_differentiates_a_linear_field():
     np.testing.assert_allclose(soft_grad, np.tile([1.0, -4.0, 2.0], (3, 1)), atol=1e-4)
     outside = esdf.query(np.array([[100.0, 0.0, 0.0]]))
     assert np.isnan(outside[0][0]) and np.all(np.isnan(outside[2]))
+
+
+def test_cropped_transform_equals_the_full_one():
+    occupied = np.zeros((60, 50, 20), dtype=bool)
+    occupied[20:26, 30:33, 4:15] = True
+    occupied[28, 36, 2] = True  # the transform runs on [15:34, 25:42, 0:20] only
+    cropped = signed_distance(occupied, RES, truncation_m=0.5)
+    full = signed_distance(occupied, RES, truncation_m=50.0)  # margin covers the whole grid
+    np.testing.assert_allclose(cropped, np.clip(full, -0.5, 0.5), atol=1e-6)

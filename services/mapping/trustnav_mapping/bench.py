@@ -33,32 +33,39 @@ def camera_path(n: int) -> list[np.ndarray]:
     return poses
 
 
-def time_updates(width: int, height: int, frames: int, config: MappingConfig) -> np.ndarray:
-    """float (frames,) milliseconds per MappingCore.update at width x height."""
+def time_updates(
+    width: int, height: int, frames: int, config: MappingConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """(wall, cpu): float (frames,) milliseconds per MappingCore.update at width x height; the
+    process CPU time is what a loaded machine distorts least."""
     world = BoxWorld.room()
     K = intrinsics_for(width, height)
     core = MappingCore(config)
-    times = []
+    wall, cpu = [], []
     for i, T in enumerate(camera_path(frames + WARMUP_FRAMES)):
         depth, reliability = world.render(K, height, width, T)
-        started = time.perf_counter()
+        started, started_cpu = time.perf_counter(), time.process_time()
         core.update(depth, K, T, reliability, stamp_ns=i * 33_333_333)
         if i >= WARMUP_FRAMES:
-            times.append((time.perf_counter() - started) * 1e3)
-    return np.array(times)
+            wall.append((time.perf_counter() - started) * 1e3)
+            cpu.append((time.process_time() - started_cpu) * 1e3)
+    return np.array(wall), np.array(cpu)
 
 
 def run_bench(frames: int = 40, edt_threads: int = 1) -> dict:
-    """{"update_ms": {"WxH": {"p50", "p95"}}, "peak_rss_mb", ...} on the default grid."""
+    """{"update_ms": {"WxH": {"p50", "p95"}}, "peak_rss_mb", "update_cpu_ms", "grid",
+    "resolution_m"} on the default grid (update_ms is wall time)."""
     config = MappingConfig(edt_threads=edt_threads)
-    result: dict = {"update_ms": {}}
+    result: dict = {"update_ms": {}, "update_cpu_ms": {}}
     for width, height in RESOLUTIONS:
         log.info("timing %d updates at %dx%d", frames, width, height)
-        ms = time_updates(width, height, frames, config)
-        result["update_ms"][f"{width}x{height}"] = {
-            "p50": round(float(np.percentile(ms, 50)), 2),
-            "p95": round(float(np.percentile(ms, 95)), 2),
-        }
+        for name, ms in zip(
+            ("update_ms", "update_cpu_ms"), time_updates(width, height, frames, config), strict=True
+        ):
+            result[name][f"{width}x{height}"] = {
+                "p50": round(float(np.percentile(ms, 50)), 2),
+                "p95": round(float(np.percentile(ms, 95)), 2),
+            }
     result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     result["grid"] = list(config.local_shape)
     result["resolution_m"] = config.resolution_m

@@ -27,9 +27,25 @@ def signed_distance(
         return np.full(occ.shape, truncation_m, dtype=np.float32)
     if occ.all():
         return np.full(occ.shape, -truncation_m, dtype=np.float32)
+    # Voxels further than the truncation from every occupied voxel read +truncation whatever
+    # the transform says, so it runs only on the occupied bounding box grown by that distance
+    # (and the inside distances are unchanged: the margin is free and nearer than anything beyond).
+    margin = int(np.ceil(truncation_m / resolution_m))
+    box = []
+    for axis in range(3):
+        hit = np.flatnonzero(occ.any(axis=tuple(a for a in range(3) if a != axis)))
+        box.append(slice(max(0, hit[0] - margin), min(occ.shape[axis], hit[-1] + 1 + margin)))
+    sdf = np.full(occ.shape, truncation_m, dtype=np.float32)
+    sdf[tuple(box)] = _signed_distance(occ[tuple(box)], resolution_m, truncation_m, threads)
+    return sdf
+
+
+def _signed_distance(
+    occ: np.ndarray, resolution_m: float, truncation_m: float, threads: int
+) -> np.ndarray:
     # Multi-label EDT: every voxel gets the distance to the nearest voxel of the other label, i.e.
-    # both the outside and the inside transform in one pass.
-    labels = occ.view(np.uint8) + np.uint8(1)
+    # the outside and the inside transform in one pass (about as fast as one binary transform).
+    labels = np.ascontiguousarray(occ).view(np.uint8) + np.uint8(1)
     dist = edt.edt(
         labels, anisotropy=(resolution_m,) * 3, black_border=False, parallel=threads
     ).astype(np.float32, copy=False)
