@@ -210,6 +210,12 @@ def test_cli_generate_with_workers_then_preview(tmp_path):
     result = CliRunner().invoke(_app(), args)
     assert result.exit_code == 0, result.output
     assert json.loads(result.stdout.strip().splitlines()[-1])["samples"] == 2
+    # Worker processes make exactly the data one process makes.
+    inline = generate_dataset(
+        tmp_path / "inline",
+        DatasetConfig(seed=4, scenes=2, samples_per_scene=1, width=48, height=32),
+    )
+    assert [s.sha256 for s in read_manifest(out).shards] == [s["sha256"] for s in inline["shards"]]
     sheet = tmp_path / "sheet.png"
     result = CliRunner().invoke(_app(), ["dataset", "preview", str(out), "--out", str(sheet)])
     assert result.exit_code == 0, result.output
