@@ -26,6 +26,8 @@ _TEXEL_M = 0.012  # texel edge on the surface [m]: ~one matching pixel at 5 m
 _DETAIL_M = 2.5  # surfaces nearer than this [m] gain a texture octave 4x finer
 _MAX_EDGE_M = 0.75  # faces are tessellated so baked light varies smoothly across them
 _EPS = 1e-3  # ray offset off a surface [m]
+_MIN_WEIGHT = 0.05  # a secondary ray is traced only if it adds at least this share of a pixel
+_MAX_BATCHES = 16  # bound on ray generations (panes entered without a bounce included)
 
 # Optics. Radiance is linear; 1.0 is white at the fixed exposure.
 _GLASS_F0 = 0.04
@@ -126,11 +128,21 @@ class _Geometry:
         tris: list[np.ndarray] = []
         rows: list[np.ndarray] = []
         mats: list[np.ndarray] = []
+        owner: list[np.ndarray] = []
         n_vert = 0
         lo, hi = scene.bounds_array
         solids = [(b.center, b.size, b.yaw, b.material, False) for b in scene.boxes]
         room = [((lo + hi) / 2, hi - lo, 0.0, Material.DIFFUSE, True)]
-        for index, (center, size, yaw, material, is_room) in enumerate(solids + room):
+        boxes = solids + room
+        # Box frames (centre, half size, yaw cosine and sine), for leaving a pane analytically.
+        self.box_frame = np.array(
+            [
+                [*center, *(np.asarray(size) / 2), math.cos(yaw), math.sin(yaw)]
+                for center, size, yaw, _, _ in boxes
+            ],
+            np.float32,
+        ).T
+        for index, (center, size, yaw, material, is_room) in enumerate(boxes):
             center = np.asarray(center, np.float64)
             half = np.asarray(size, np.float64) / 2
             c, s = math.cos(yaw), math.sin(yaw)
@@ -172,9 +184,13 @@ class _Geometry:
                 row[_V0] = offset[1] - center @ v_axis
                 rows.append(np.repeat(row[:, None], len(face_tris), axis=1))
                 mats.append(np.full(len(face_tris), _ID[material], np.uint8))
+                owner.append(np.full(len(face_tris), index, np.int32))
         self.vertices = np.concatenate(verts).astype(np.float32)
         self.triangles = np.concatenate(tris).astype(np.uint32)
         self.material = np.concatenate(mats)
+        # Indexed by triangle ids, where -1 (no hit) picks the appended NONE.
+        self.material_ext = np.append(self.material, _ID[Material.NONE])
+        self.box_of = np.concatenate(owner)
         self.attr = np.concatenate(rows, axis=1).astype(np.float32)
         self.raycaster = o3d.t.geometry.RaycastingScene()
         self.raycaster.add_triangles(
@@ -183,6 +199,9 @@ class _Geometry:
         vertex_irradiance = self._bake(scene)
         self.attr[_E] = vertex_irradiance[self.triangles].T
         self.attr = np.ascontiguousarray(self.attr)
+        # Stand-in radiance of rays not traced (out of bounces or too faint to matter): the
+        # median unshaded radiance of the scene's surfaces.
+        self.standin = float(np.median(self.attr[_ALB].mean(axis=0) * self.attr[_E].mean(axis=0)))
 
     def _bake(self, scene: Scene) -> np.ndarray:
         """float32 (V,) irradiance at each vertex: ambient + sum_l I_l cos / d^2, shadowed by
@@ -214,20 +233,31 @@ class _Geometry:
 
     def cast(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Rays o (3, n) or one origin (3, 1), d (3, n) -> t_hit (n,) [units of |d|], triangle
-        (n,) int64 (-1: none), barycentric (2, n)."""
+        (n,) int32 (-1: none), barycentric (2, n)."""
         rays = np.empty((d.shape[1], 6), np.float32)
         rays[:, :3], rays[:, 3:] = o.T, d.T
         hit = self.raycaster.cast_rays(
             self._o3d.core.Tensor.from_numpy(rays), nthreads=self.threads
         )
-        t = hit["t_hit"].numpy()
-        tri = hit["primitive_ids"].numpy().astype(np.int64)
-        tri[~np.isfinite(t)] = -1
-        return t, tri, hit["primitive_uvs"].numpy().T
+        # open3d marks a miss with the id 2**32 - 1, which reads as -1 in int32.
+        tri = hit["primitive_ids"].numpy().view(np.int32)
+        return hit["t_hit"].numpy(), tri, hit["primitive_uvs"].numpy().T
 
     def material_of(self, tri: np.ndarray) -> np.ndarray:
         """uint8 material ids of triangles ``tri`` (-1 gives NONE)."""
-        return np.where(tri >= 0, np.take(self.material, np.maximum(tri, 0)), _ID[Material.NONE])
+        return np.take(self.material_ext, tri)
+
+    def exit_distance(self, p: np.ndarray, d: np.ndarray, tri: np.ndarray) -> np.ndarray:
+        """Distance (n,) along unit d (3, n) from p (3, n), on triangles ``tri`` (n,), to where
+        the ray leaves the box it just entered (slab test in the box frame)."""
+        f = np.take(self.box_frame, self.box_of[tri], axis=1)
+        c, s = f[6], f[7]
+        rel = p - f[0:3]
+        lo = np.stack([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1], rel[2]])
+        ld = np.stack([c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (np.copysign(f[3:6], ld) - lo) / ld
+        return np.where(np.abs(ld) > 1e-9, t, np.inf).min(axis=0)
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -305,80 +335,104 @@ class Renderer:
         irradiance = e[0] * (1.0 - bary[0] - bary[1]) + e[1] * bary[0] + e[2] * bary[1]
         return a[0:3] * (shade * irradiance)
 
-    def _trace(self, o: np.ndarray, d: np.ndarray, budget: int) -> np.ndarray:
-        """Linear radiance (3, n) along rays o, d (3, n) (d unit)."""
-        t, tri, bary = self._geometry.cast(o, d)
-        return self._shade(o, d, t, tri, bary, budget)
+    def _render(self, o: np.ndarray, d: np.ndarray, budget: int) -> tuple:
+        """Linear radiance (3, n) along rays from one origin o (3, 1) with unit directions d
+        (3, n), and their primary cast (t, triangle ids).
 
-    def _shade(self, o, d, t, tri, bary, budget: int) -> np.ndarray:
-        """Radiance (3, n) of cast rays o (3, n) or (3, 1), d (3, n); ``budget`` bounds further
-        reflections and refractions."""
+        Rays are traced generation by generation, one cast per generation: every reflection or
+        transmission of a generation is a ray of the next, weighted by the share of its pixel it
+        carries. ``budget`` bounds the bounces along a path; rays out of bounces or fainter than
+        _MIN_WEIGHT are not traced and add the scene's stand-in radiance instead."""
         g = self._geometry
-        out = np.zeros((3, len(t)), np.float32)
-        mat = g.material_of(tri)
+        n = d.shape[1]
+        out = np.zeros((3, n), np.float32)
+        t, tri, bary = g.cast(o, d)
+        primary = (t, tri)
+        pix = weight = None  # primary generation: every pixel, weight 1
+        left = np.full(n, budget, np.int8)
+        for _ in range(_MAX_BATCHES):
+            mat = g.material_of(tri)
+            rad = np.zeros((3, len(t)), np.float32)
+            opaque = np.flatnonzero((mat == _ID[Material.DIFFUSE]) | (mat == _ID[Material.GLOSSY]))
+            if len(opaque):
+                p = (o if o.shape[1] == 1 else o[:, opaque]) + d[:, opaque] * t[opaque]
+                rad[:, opaque] = self._diffuse(p, tri[opaque], bary[:, opaque], t[opaque])
+            rad[:, mat == _ID[Material.EMITTER]] = _EMITTER_RADIANCE[:, None]
+            rays = self._spawn(o, d, t, tri, mat, rad, left, weight)
+            if weight is not None:
+                rad *= weight
+            if pix is None:
+                out += rad
+            else:
+                np.add.at(out.T, pix, rad.T)  # a pixel can have several rays in a generation
+            if rays is None:
+                break
+            o, d, parent, weight, left = rays
+            pix = parent if pix is None else pix[parent]
+            t, tri, bary = g.cast(o, d)
+        return out, primary
 
-        def select(*materials: Material) -> np.ndarray:
-            mask = mat == _ID[materials[0]]
-            for m in materials[1:]:
-                mask |= mat == _ID[m]
-            return np.flatnonzero(mask)
-
-        def points(k: np.ndarray) -> np.ndarray:
-            origin = o if o.shape[1] == 1 else np.take(o, k, axis=1)
-            return origin + np.take(d, k, axis=1) * t[k]
-
-        opaque = select(Material.DIFFUSE, Material.GLOSSY)
-        if len(opaque):
-            out[:, opaque] = self._diffuse(
-                points(opaque), tri[opaque], np.take(bary, opaque, axis=1), t[opaque]
-            )
-        out[:, select(Material.EMITTER)] = _EMITTER_RADIANCE[:, None]
-        glossy, mirror, glass = (
-            select(Material.GLOSSY),
-            select(Material.MIRROR),
-            select(Material.GLASS),
+    def _spawn(self, o, d, t, tri, mat, rad, left, weight):
+        """The next generation of rays off the reflective and transparent hits of a cast one, or
+        None. Adds the stand-in for rays not traced to ``rad`` (3, n) and scales the reflective
+        hits' own light. Returns origins (3, m), unit directions (3, m), the index of each
+        ray's parent (m,), weights (3, m) and bounces left (m,)."""
+        g = self._geometry
+        glossy = np.flatnonzero(mat == _ID[Material.GLOSSY])
+        rad[:, glossy] *= 1.0 - _GLOSSY_REFLECTANCE
+        special = np.flatnonzero(
+            (mat == _ID[Material.GLOSSY])
+            | (mat == _ID[Material.MIRROR])
+            | (mat == _ID[Material.GLASS])
         )
-        if budget <= 0:
-            # Out of bounces: reflective surfaces and glass show a dim stand-in.
-            out[:, mirror] = 0.15
-            out[:, glass] = 0.2
-            return out
-        special = np.concatenate([glossy, mirror, glass])
         if len(special) == 0:
-            return out
-        p = points(special)
-        dk = np.take(d, special, axis=1)
-        n = np.take(g.attr[_N], tri[special], axis=1)
-        facing = _dot(dk, n)  # < 0: the ray arrives on the outside of the face
-        n *= np.where(facing < 0, 1.0, -1.0).astype(np.float32)  # the normal on the ray's side
-        cos = np.abs(facing)
-
-        def reflect(k: np.ndarray) -> np.ndarray:
-            r = dk[:, k] - 2.0 * _dot(dk[:, k], n[:, k]) * n[:, k]
-            return self._trace(p[:, k] + n[:, k] * _EPS, r, budget - 1)
-
-        ng, nm = len(glossy), len(mirror)
-        k_glossy, k_mirror = np.arange(ng), np.arange(ng, ng + nm)
-        k_glass = np.arange(ng + nm, len(special))
-        if ng:
-            out[:, glossy] = (1 - _GLOSSY_REFLECTANCE) * out[
-                :, glossy
-            ] + _GLOSSY_REFLECTANCE * reflect(k_glossy)
-        if nm:
-            out[:, mirror] = _MIRROR_REFLECTANCE[:, None] * reflect(k_mirror)
-        leaving = facing[k_glass] >= 0
-        front, back = k_glass[~leaving], k_glass[leaving]
-        if len(back):  # leaving a thin pane: carry on without spending a bounce
-            out[:, special[back]] = self._trace(
-                p[:, back] + dk[:, back] * _EPS, dk[:, back], budget
-            )
-        if len(front):
-            fresnel = _GLASS_F0 + (1 - _GLASS_F0) * (1 - cos[front]) ** 5
-            through = self._trace(p[:, front] + dk[:, front] * _EPS, dk[:, front], budget - 1)
-            out[:, special[front]] = (
-                fresnel * reflect(front) + (1 - fresnel) * _GLASS_TRANSMISSION[:, None] * through
-            )
-        return out
+            return None
+        ms = mat[special]
+        dk = d[:, special]
+        p = (o if o.shape[1] == 1 else o[:, special]) + dk * t[special]
+        nrm = np.take(g.attr[_N], tri[special], axis=1)
+        facing = _dot(dk, nrm)  # < 0: the ray arrives on the outside of the face
+        nrm *= np.where(facing < 0, 1.0, -1.0).astype(np.float32)  # the normal on the ray's side
+        glass = ms == _ID[Material.GLASS]
+        entering = glass & (facing < 0)
+        fresnel = _GLASS_F0 + (1 - _GLASS_F0) * (1 - np.abs(facing)) ** 5
+        # Reflected share (3, k) of each special hit, and the transmitted share of glass.
+        reflect = np.empty((3, len(special)), np.float32)
+        reflect[:] = np.where(ms == _ID[Material.GLOSSY], _GLOSSY_REFLECTANCE, fresnel)
+        reflect[:, ms == _ID[Material.MIRROR]] = _MIRROR_REFLECTANCE[:, None]
+        reflect[:, glass & ~entering] = 0.0  # leaving a thin pane: straight on, no reflection
+        through = np.where(entering, 1.0 - fresnel, 0.0) * _GLASS_TRANSMISSION[:, None]
+        through[:, glass & ~entering] = 1.0
+        base = np.ones((3, 1), np.float32) if weight is None else weight[:, special]
+        bounces = left[special]
+        # Entering glass spends a bounce and leaves the pane on its far side; leaving a pane
+        # (only rays that start inside one) carries on without spending one.
+        step = np.where(glass & ~entering, 0, 1).astype(np.int8)
+        can = bounces - step >= 0
+        parts = []
+        if entering.any():
+            k = np.flatnonzero(entering)
+            exit_m = g.exit_distance(p[:, k], dk[:, k], tri[special[k]])
+            p_through = p.copy()
+            p_through[:, k] += dk[:, k] * np.maximum(exit_m, 0.0)
+        else:
+            p_through = p
+        for share, origin, direction in (
+            (reflect, p + nrm * _EPS, dk - 2.0 * _dot(dk, nrm) * nrm),
+            (through, p_through + dk * _EPS, dk),
+        ):
+            w = base * share
+            go = can & (w.max(axis=0) >= _MIN_WEIGHT)
+            rest = np.flatnonzero(~go & (share.max(axis=0) > 0))
+            rad[:, special[rest]] += share[:, rest] * g.standin
+            k = np.flatnonzero(go)
+            if len(k):
+                parts.append(
+                    (origin[:, k], direction[:, k], special[k], w[:, k], bounces[k] - step[k])
+                )
+        if not parts:
+            return None
+        return tuple(np.concatenate(x, axis=-1) for x in zip(*parts, strict=True))
 
     def _expose(
         self, radiance: np.ndarray, rng: np.random.Generator
@@ -411,8 +465,7 @@ class Renderer:
         # Elementwise rather than a BLAS product: no thread pool to contend with in workers.
         d = rot[:, 0:1] * u[0] + rot[:, 1:2] * u[1] + rot[:, 2:3] * u[2]
         o = T_world_camera[:3, 3].astype(np.float32)[:, None]  # one origin for every ray
-        t, tri, bary = self._geometry.cast(o, d)
-        rad = self._shade(o, d, t, tri, bary, budget)
+        rad, (t, tri) = self._render(o, d, budget)
         w, h = self._match_size
         return rad.reshape(3, h, w), t / self._match_norm, tri
 
