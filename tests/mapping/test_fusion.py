@@ -78,7 +78,7 @@ def test_reliable_free_space_clears_and_unreliable_never_does(room, integrate):
         for i in range(3):
             integrate(core, with_crate, (6.3, 4.3, 1.5), 0.1 * i)
         assert hard_log_odds(core, crate_face)[0] > 0
-        for i in range(12):
+        for i in range(8):  # 3 hits (2.55) need 7 misses (0.4 each) to go negative
             integrate(
                 core,
                 room,

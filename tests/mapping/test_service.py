@@ -100,11 +100,10 @@ def test_service_maps_answers_queries_and_rejects_bad_input(mapping_service, bus
         assert wait_until(lambda: statuses, timeout=60), "the service never came up"
         time.sleep(0.5)  # let the service's subscriptions reach the router
 
-        # A good frame whose reliability map arrives after it: matched within the wait.
         frame, rmap = frame_and_map(0)
-        frames.put(frame)
-        time.sleep(0.05)
         reliability.put(rmap)
+        time.sleep(0.1)
+        frames.put(frame)
         assert wait_until(lambda: maps, timeout=20)
         esdf = maps[-1]
         assert esdf.used_reliability and esdf.source_frame_id == 0
@@ -143,9 +142,11 @@ def test_service_maps_answers_queries_and_rejects_bad_input(mapping_service, bus
         raw = node.session.declare_publisher(keys.CAMERA_RGBD.at(NS).expr)
         for size in (1, 17, 4000):
             raw.put(np.random.default_rng(size).integers(0, 256, size, np.uint8).tobytes())
+        # Maps are flowing now: a frame whose map comes after it waits for it.
         good, good_map = frame_and_map(4)
-        reliability.put(good_map)
         frames.put(good)
+        time.sleep(0.05)
+        reliability.put(good_map)
         assert wait_until(lambda: maps[-1].source_frame_id == 4, timeout=10)
         assert maps[-1].used_reliability
         camera = keys.CAMERA_RGBD.at(NS).expr

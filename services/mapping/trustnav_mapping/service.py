@@ -149,9 +149,11 @@ class NamespaceMapper:
     ) -> tuple[np.ndarray | None, bool]:
         """(reliability uint8 (H, W) or None, clear_free_space) for a frame."""
         waited = time.perf_counter()
-        match = self.reliability.wait_for(
-            frame.camera, frame.frame_id, self.settings.reliability_wait_s
-        )
+        # Wait only while maps are coming: without a reliability service every frame would
+        # otherwise stall for the whole wait.
+        flowing = self.reliability.flowing(self.settings.reliability_timeout_s)
+        wait_s = self.settings.reliability_wait_s if flowing else 0.0
+        match = self.reliability.wait_for(frame.camera, frame.frame_id, wait_s)
         self.node.stats.latency("reliability_wait_ms").observe((time.perf_counter() - waited) * 1e3)
         if match is not None and match.reliability.shape != shape:
             self._reject(
@@ -160,10 +162,10 @@ class NamespaceMapper:
             )
             match = None
         if match is not None:
+            self.node.stats.note(f"{self.namespace}/mode", "reliability")
             self.node.stats.note(f"{self.namespace}/reliability_model", match.model_id)
             return match.reliability, True
         self.node.stats.count("frames_depth_only")
-        flowing = self.reliability.flowing(self.settings.reliability_timeout_s)
         self.node.stats.note(
             f"{self.namespace}/mode", "reliability maps late" if flowing else "depth only"
         )
