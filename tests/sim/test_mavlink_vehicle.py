@@ -217,3 +217,27 @@ def test_over_udp_with_noise():
         vehicle.stop()
         thread.join(timeout=3.0)
         gcs.close()
+
+
+def test_cli_runs_the_vehicle_for_a_while_and_rejects_bad_start():
+    import typer
+    from typer.testing import CliRunner
+
+    from trustnav_sim.cli_vehicle import register
+
+    app = typer.Typer()
+    register(app)
+    app.command("noop")(lambda: None)  # a second command keeps `vehicle` a subcommand
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.settimeout(3.0)
+        port = listener.getsockname()[1]
+        runner = CliRunner()
+        result = runner.invoke(
+            app, ["vehicle", "--mavlink", f"udpout:127.0.0.1:{port}", "--duration", "1.5"]
+        )
+        assert result.exit_code == 0, result.output
+        data, _ = listener.recvfrom(4096)
+    assert mavlink.MAVLink(None).parse_char(data).get_type() == "HEARTBEAT"
+    bad = runner.invoke(app, ["vehicle", "--start", "1,2", "--duration", "0.2"])
+    assert bad.exit_code != 0 and "X,Y,Z" in bad.output

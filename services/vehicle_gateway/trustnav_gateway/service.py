@@ -14,7 +14,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from trustnav_bus import Node, ServiceSettings
@@ -68,6 +68,11 @@ class GatewaySettings(ServiceSettings):
     def _check_mavlink(cls, value: str) -> str:
         parse_connection(value)
         return value
+
+    @model_validator(mode="after")
+    def _check_link(self) -> GatewaySettings:
+        self.link_config()  # stream names, ids and timeouts, checked once here
+        return self
 
     def link_config(self) -> LinkConfig:
         return LinkConfig(
