@@ -59,9 +59,12 @@ def test_message_interval_command_fields():
 class FakeVehicle:
     """A raw pymavlink peer that sends heartbeats on demand and records what it receives."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, scheme: str = "udpout") -> None:
         self.conn = mavutil.mavlink_connection(
-            f"udpout:127.0.0.1:{port}", source_system=1, source_component=1, dialect="ardupilotmega"
+            f"{scheme}:127.0.0.1:{port}",
+            source_system=1,
+            source_component=1,
+            dialect="ardupilotmega",
         )
         self.received: list = []
         self.beating = threading.Event()
@@ -148,3 +151,16 @@ def test_link_tracks_heartbeat_requests_streams_and_survives_noise(udp_port):
             assert link.counters.stream_requests_sent == 4
         finally:
             vehicle.close()
+
+
+def test_link_over_tcp_like_sitl(tcp_port):
+    # SITL serves MAVLink on tcp:5760; the gateway connects as a client.
+    vehicle = FakeVehicle(tcp_port, scheme="tcpin")
+    vehicle.beating.set()
+    events: list[str] = []
+    try:
+        with MavlinkLink(LinkConfig(f"tcp:127.0.0.1:{tcp_port}"), lambda m: None, events.append):
+            assert wait_for(lambda: events == ["up"], timeout=5.0)
+            assert wait_for(lambda: any(m.get_type() == "COMMAND_LONG" for m in vehicle.received))
+    finally:
+        vehicle.close()
