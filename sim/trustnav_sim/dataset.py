@@ -171,19 +171,18 @@ def scene_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint32)[0])
 
 
-def scene_split(seed: int, index: int, shares: tuple[float, float, float]) -> str:
-    """train/val/test for scene ``index``. Every block of SPLIT_BLOCK consecutive scenes is split
-    in exact proportion by a permutation seeded with (seed, block): splits never share a scene,
-    match the shares closely even for small datasets, and do not depend on a job's range."""
-    block, slot = divmod(index, SPLIT_BLOCK)
-    exact = np.asarray(shares, dtype=float) * SPLIT_BLOCK
-    counts = np.floor(exact).astype(int)
-    # Largest remainders get the leftover slots, so the counts sum to the block size.
-    for k in np.argsort(-(exact - counts), kind="stable")[: SPLIT_BLOCK - counts.sum()]:
-        counts[k] += 1
-    labels = np.repeat(np.arange(3), counts)
-    order = np.random.default_rng([seed, block, 7]).permutation(SPLIT_BLOCK)
-    return SPLITS[int(labels[order[slot]])]
+def scene_split(index: int, shares: tuple[float, float, float]) -> str:
+    """train/val/test for scene ``index``: every block of SPLIT_BLOCK consecutive scenes is split
+    in exact proportion, interleaved so the running counts stay closest to the shares (train
+    first). Scenes are independent draws, so a fixed pattern biases nothing; splits never share
+    a scene, small datasets still train, and a job's range does not change any split."""
+    slot = index % SPLIT_BLOCK
+    counts = [0, 0, 0]
+    for k in range(slot + 1):
+        deficits = [shares[j] * (k + 1) - counts[j] for j in range(3)]
+        chosen = max(range(3), key=lambda j: (deficits[j], -j))
+        counts[chosen] += 1
+    return SPLITS[chosen]
 
 
 def scene_sources(config: DatasetConfig, scene_files: Path | None = None) -> list[SceneSource]:
@@ -386,7 +385,7 @@ def generate_shard(directory: Path, source: SceneSource, config: DatasetConfig) 
         samples,
         scene_id=source.scene_id,
         scene_index=source.index,
-        split=scene_split(config.seed, source.index, config.split),
+        split=scene_split(source.index, config.split),
         resolution=(config.width, config.height),
         horizon=config.expert.horizon,
         compress=config.compress,

@@ -149,12 +149,13 @@ def test_manifest_errors_name_the_file_and_field(tiny, tmp_path):
 
 
 def test_split_is_by_scene(tiny):
-    splits = [scene_split(3, i, (0.8, 0.1, 0.1)) for i in range(400)]
+    splits = [scene_split(i, (0.8, 0.1, 0.1)) for i in range(400)]
     for block in range(0, 400, 20):  # exact shares in every block of 20 consecutive scenes
         chunk = splits[block : block + 20]
         assert (chunk.count("train"), chunk.count("val"), chunk.count("test")) == (16, 2, 2)
-    assert splits != [scene_split(4, i, (0.8, 0.1, 0.1)) for i in range(400)]
-    assert {scene_split(3, i, (0.5, 0.25, 0.25)) for i in range(20)} == {"train", "val", "test"}
+    assert splits[:4] == ["train"] * 4  # a small dataset still has training scenes
+    assert set(splits[:10]) == {"train", "val", "test"}
+    assert {scene_split(i, (0.0, 0.0, 1.0)) for i in range(40)} == {"test"}
     manifest = read_manifest(tiny).raw
     scene_sets = [set(manifest["splits"][s]) for s in ("train", "val", "test")]
     assert sum(len(s) for s in scene_sets) == len(set().union(*scene_sets)) == 2
