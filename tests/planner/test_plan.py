@@ -2,93 +2,26 @@
 
 import numpy as np
 import pytest
-import torch
 
-from trustnav_planner.checkpoint import PlannerCheckpoint
-from trustnav_planner.model import ConditionalUnet1D, DenoiserConfig
+from trustnav_planner.costs import EgoFrame
 from trustnav_planner.plan import Planner, PlannerConfig, PlanningError, shift_plan
-from trustnav_planner.representation import Normalizer
-from trustnav_planner.sampler import NoiseScheduleConfig, SamplerConfig
-from trustnav_schemas.geometry import Pose, quaternion_from_yaw
-from trustnav_schemas.messages import EsdfMap, Goal, ReliabilityMap, Trajectory, VehicleState
+from trustnav_planner.sampler import SamplerConfig
+from trustnav_schemas.messages import Goal, Trajectory
 
-NOW = 1_700_000_000_000_000_000
-H = 16
+from .helpers import NOW, H, goal, tiny_checkpoint
+from .helpers import esdf as _esdf
+from .helpers import reliability as _reliability
+from .helpers import state as _state
 
-
-def _checkpoint() -> PlannerCheckpoint:
-    torch.manual_seed(0)
-    cfg = DenoiserConfig(
-        horizon=H,
-        down_dims=(8, 16),
-        n_groups=4,
-        time_embed_dim=8,
-        cond_embed_dim=8,
-        attention_heads=2,
-        n_image_tokens=6,
-        image_token_dim=16,
-        n_reliability_tokens=4,
-        reliability_token_dim=4,
-    )
-    lines = np.stack([np.linspace(0, 1, H)[:, None] * np.array([3.0, y, 0.2]) for y in (-1.0, 1.0)])
-    return PlannerCheckpoint(
-        ConditionalUnet1D(cfg),
-        Normalizer.fit(lines, "ego"),
-        NoiseScheduleConfig(num_train_timesteps=20),
-        {"model_id": "test"},
-    )
+GOAL = goal()
 
 
 @pytest.fixture
 def planner() -> Planner:
-    return Planner(
-        _checkpoint(),
-        PlannerConfig(sampler=SamplerConfig(num_candidates=4, steps=3, fast_steps=2), seed=0),
-        planner_id="p1",
+    config = PlannerConfig(
+        sampler=SamplerConfig(num_candidates=4, steps=3, fast_steps=2, backend="eager"), seed=0
     )
-
-
-def _state(stamp=NOW, yaw=0.3) -> VehicleState:
-    s = VehicleState.example()
-    return s.model_copy(
-        update={
-            "stamp_ns": stamp,
-            "pose": Pose(position=(1.0, 2.0, 1.5), orientation=quaternion_from_yaw(yaw)),
-        }
-    )
-
-
-def _esdf(value=2.0, stamp=NOW) -> EsdfMap:
-    shape = (80, 80, 30)
-    return EsdfMap(
-        stamp_ns=stamp,
-        source_frame_id=1,
-        origin=(-3.0, -2.0, 0.0),
-        resolution_m=0.1,
-        truncation_m=2.0,
-        hard=np.full(shape, value, np.float16),
-        soft=np.full(shape, 2.0, np.float16),
-        observed=np.ones(shape, np.uint8),
-        used_reliability=True,
-    )
-
-
-def _reliability(stamp=NOW) -> ReliabilityMap:
-    return ReliabilityMap(
-        stamp_ns=stamp,
-        camera="c",
-        source_frame_id=1,
-        source_stamp_ns=stamp,
-        reliability=np.full((6, 8), 200, np.uint8),
-        image_tokens=np.zeros((6, 16), np.float16),
-        image_token_grid=(2, 3),
-        reliability_tokens=np.ones((4, 4), np.float16),
-        reliability_token_grid=(2, 2),
-        model_id="r",
-    )
-
-
-GOAL = Goal(stamp_ns=NOW, goal_id=7, position=(3.0, 2.5, 1.5))
+    return Planner(tiny_checkpoint(), config, planner_id="p1")
 
 
 def test_plan_with_fresh_inputs(planner: Planner) -> None:
@@ -118,8 +51,10 @@ def test_missing_stale_and_corrupted_inputs_are_reported(planner: Planner) -> No
     traj = planner.plan(_state(), GOAL, bad, _reliability(), now_ns=NOW)
     assert traj.degraded and any("non-finite" in w for w in traj.warnings)
     refusing = Planner(
-        _checkpoint(),
-        PlannerConfig(sampler=SamplerConfig(num_candidates=2, steps=2), esdf_nan="refuse"),
+        tiny_checkpoint(),
+        PlannerConfig(
+            sampler=SamplerConfig(num_candidates=2, steps=2, backend="eager"), esdf_nan="refuse"
+        ),
     )
     with pytest.raises(PlanningError, match="non-finite"):
         refusing.plan(_state(), GOAL, bad, _reliability(), now_ns=NOW)
@@ -146,8 +81,6 @@ def test_mismatched_tokens_fall_back_with_a_warning(planner: Planner) -> None:
 def test_shift_plan_and_warm_start(planner: Planner) -> None:
     first = planner.plan(_state(), GOAL, _esdf(), _reliability(), now_ns=NOW)
     frame_state = _state(stamp=NOW + 100_000_000)
-    from trustnav_planner.costs import EgoFrame
-
     frame = EgoFrame(frame_state.pose.position, frame_state.pose.yaw())
     shifted = shift_plan(first, NOW + 100_000_000, frame, H, 0.1)
     world = frame.to_world(shifted)
