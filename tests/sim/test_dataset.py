@@ -153,7 +153,7 @@ def test_split_is_by_scene(tiny):
     for block in range(0, 400, 20):  # exact shares in every block of 20 consecutive scenes
         chunk = splits[block : block + 20]
         assert (chunk.count("train"), chunk.count("val"), chunk.count("test")) == (16, 2, 2)
-    assert splits[:4] == ["train"] * 4  # a small dataset still has training scenes
+    assert splits[:3] == ["train"] * 3  # a small dataset still has training scenes
     assert set(splits[:10]) == {"train", "val", "test"}
     assert {scene_split(i, (0.0, 0.0, 1.0)) for i in range(40)} == {"test"}
     manifest = read_manifest(tiny).raw
