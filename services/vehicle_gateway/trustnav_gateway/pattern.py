@@ -301,22 +301,26 @@ def _hold_time(states: list[VehicleState], since_ns: int, still_mps: float = 0.1
 
 
 def _probe(node, publisher, recorder: _Recorder, state: VehicleState) -> list[dict]:
-    """Send the refusal probes one by one and collect the supervisor's reasons."""
+    """Send the refusal probes one by one (each freshly stamped) and collect the refusals."""
     found = []
-    for name, trajectory in probe_trajectories(
-        np.array(state.pose.position), state.pose.yaw(), time.time_ns()
-    ).items():
+    position, yaw = np.array(state.pose.position), state.pose.yaw()
+    for name in ("geofence", "nan"):
         sent = time.time()
-        publisher.put_raw(codec.encode(trajectory))
-        reason = None
+        publisher.put_raw(codec.encode(probe_trajectories(position, yaw, time.time_ns())[name]))
+        event = None
         for _ in range(20):
             node.wait(0.05)
             with recorder.lock:
-                reason = next(
-                    (e.reason for t, e in recorder.events if e.decision == "reject" and t >= sent),
-                    None,
+                event = next(
+                    (e for t, e in recorder.events if e.decision == "reject" and t >= sent), None
                 )
-            if reason is not None:
+            if event is not None:
                 break
-        found.append({"probe": name, "reason": reason, "trajectory_stamp_ns": trajectory.stamp_ns})
+        found.append(
+            {
+                "probe": name,
+                "reason": event.reason if event is not None else None,
+                "trajectory_stamp_ns": event.trajectory_stamp_ns if event is not None else None,
+            }
+        )
     return found
