@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from trustnav_mapping.projection import backproject, check_pose, voxel_downsample
+from trustnav_mapping.projection import backproject, check_pose
 
 
 def test_backprojection_matches_hand_computed_points():
@@ -39,9 +39,3 @@ def test_far_limit_and_stride():
 def test_bad_poses_are_named(matrix, message):
     with pytest.raises(ValueError, match=message):
         check_pose(matrix)
-
-
-def test_voxel_downsample_keeps_one_centroid_per_voxel():
-    points = np.array([[0.01, 0.01, 0.01], [0.09, 0.09, 0.09], [0.55, 0.0, 0.0]])
-    out = voxel_downsample(points, 0.1)
-    np.testing.assert_allclose(out, [[0.05, 0.05, 0.05], [0.55, 0.0, 0.0]], atol=1e-6)

@@ -18,7 +18,7 @@ import numpy as np
 from trustnav_mapping.config import MappingConfig
 from trustnav_mapping.core import MappingCore
 from trustnav_mapping.esdf import LocalEsdf
-from trustnav_mapping.observation import world_rays
+from trustnav_mapping.projection import world_rays
 
 log = logging.getLogger(__name__)
 

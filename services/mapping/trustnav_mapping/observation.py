@@ -15,10 +15,11 @@ import numpy as np
 from trustnav_mapping.config import MappingConfig
 from trustnav_mapping.projection import (
     Intrinsics,
+    backproject,
     check_intrinsics,
     check_pose,
     subsample,
-    valid_depth,
+    world_rays,
 )
 
 
@@ -97,8 +98,7 @@ def observe(
         soft = (ms > config.tau_hard) & (ms <= config.tau_soft)
         reliable = ms > config.tau_soft
 
-    hit = valid_depth(d, config.near_m, config.far_m)
-    depth_points = origin + rays[hit] * d[hit][:, None]
+    depth_points = backproject(depth, intrinsics, T, config.near_m, config.far_m, base)
 
     depths = config.virtual_depths()
     strides = ray_strides(config, depths, min(intrinsics[0], intrinsics[1]), base)
@@ -110,7 +110,7 @@ def observe(
         free = _along_rays(rays, carve, depths, strides, origin, limit.astype(np.float32))
     return Observation(
         camera_position=origin,
-        depth_points=depth_points.astype(np.float32, copy=False),
+        depth_points=depth_points,
         virtual_hard=_along_rays(rays, hard, depths, strides, origin),
         virtual_soft=_along_rays(rays, soft, depths, strides, origin),
         free_points=free,
@@ -121,21 +121,6 @@ def observe(
             "invalid_depth": int((~finite).sum()),
         },
     )
-
-
-def world_rays(
-    intrinsics: Intrinsics, shape: tuple[int, int], R: np.ndarray, stride: int = 1
-) -> np.ndarray:
-    """World-frame direction of the pixels subsample(image, stride) keeps, scaled so that their
-    camera z is 1: float32 (h, w, 3); origin + ray * depth is the pixel's world point. Built
-    separably (x depends on u only, y on v only), much cheaper than rotating every vector."""
-    fx, fy, cx, cy = intrinsics
-    height, width = shape
-    o = stride // 2 if stride > 1 else 0
-    xn = (np.arange(o, width, stride, dtype=np.float32) - np.float32(cx)) / np.float32(fx)
-    yn = (np.arange(o, height, stride, dtype=np.float32) - np.float32(cy)) / np.float32(fy)
-    R = R.astype(np.float32)
-    return xn[None, :, None] * R[:, 0] + yn[:, None, None] * R[:, 1] + R[:, 2]
 
 
 def ray_strides(

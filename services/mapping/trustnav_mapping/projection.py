@@ -49,25 +49,20 @@ def subsample(image: np.ndarray, stride: int) -> np.ndarray:
     return image[o::stride, o::stride]
 
 
-def pixel_rays(intrinsics: Intrinsics, height: int, width: int, stride: int = 1) -> np.ndarray:
-    """Camera-frame rays with unit z for the pixels subsample() keeps: float32 (h, w, 3), so that
-    depth * ray is the optical-frame point [m]."""
+def world_rays(
+    intrinsics: Intrinsics, shape: tuple[int, int], R: np.ndarray, stride: int = 1
+) -> np.ndarray:
+    """World-frame direction of the pixels subsample(image, stride) keeps, scaled so that their
+    camera z is 1: float32 (h, w, 3); origin + ray * depth is the pixel's world point. Built
+    separably (x depends on u only, y on v only), much cheaper than rotating every vector.
+    R: the 3x3 rotation of T_world_camera."""
     fx, fy, cx, cy = intrinsics
+    height, width = shape
     o = stride // 2 if stride > 1 else 0
-    u = np.arange(o, width, stride, dtype=np.float32)
-    v = np.arange(o, height, stride, dtype=np.float32)
-    rays = np.empty((v.size, u.size, 3), dtype=np.float32)
-    rays[..., 0] = ((u - cx) / fx)[None, :]
-    rays[..., 1] = ((v - cy) / fy)[:, None]
-    rays[..., 2] = 1.0
-    return rays
-
-
-def transform_points(points: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """Apply a 4x4 transform to float (N, 3) points. Returns float32 (N, 3)."""
-    R = T[:3, :3].astype(np.float32)
-    t = T[:3, 3].astype(np.float32)
-    return points.astype(np.float32, copy=False) @ R.T + t
+    xn = (np.arange(o, width, stride, dtype=np.float32) - np.float32(cx)) / np.float32(fx)
+    yn = (np.arange(o, height, stride, dtype=np.float32) - np.float32(cy)) / np.float32(fy)
+    R = np.asarray(R, dtype=np.float32)
+    return xn[None, :, None] * R[:, 0] + yn[:, None, None] * R[:, 1] + R[:, 2]
 
 
 def valid_depth(depth: np.ndarray, near_m: float, far_m: float) -> np.ndarray:
@@ -93,24 +88,7 @@ def backproject(
     if depth.ndim != 2:
         raise ValueError(f"depth must be (H, W), got shape {depth.shape}")
     T = check_pose(T_world_camera)
-    rays = pixel_rays(check_intrinsics(intrinsics), *depth.shape, stride)
+    rays = world_rays(check_intrinsics(intrinsics), depth.shape, T[:3, :3], stride)
     d = subsample(depth, stride).astype(np.float32, copy=False)
     keep = valid_depth(d, near_m, far_m)
-    return transform_points(rays[keep] * d[keep][:, None], T)
-
-
-def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
-    """One point per occupied voxel of edge voxel_m (the centroid of the points inside it).
-    float (N, 3) -> float32 (M, 3), M <= N, in order of first occurrence of each voxel."""
-    if voxel_m <= 0:
-        raise ValueError(f"voxel_m must be positive, got {voxel_m}")
-    if len(points) == 0:
-        return np.zeros((0, 3), dtype=np.float32)
-    keys = np.floor(points / voxel_m).astype(np.int64)
-    _, first, inverse, counts = np.unique(
-        keys, axis=0, return_index=True, return_inverse=True, return_counts=True
-    )
-    sums = np.zeros((len(counts), 3), dtype=np.float64)
-    np.add.at(sums, inverse.reshape(-1), points)
-    centroids = (sums / counts[:, None]).astype(np.float32)
-    return centroids[np.argsort(first)]
+    return T[:3, 3].astype(np.float32) + rays[keep] * d[keep][:, None]

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from trustnav_mapping.projection import Intrinsics, pixel_rays
+from trustnav_mapping.projection import Intrinsics, world_rays
 
 
 @dataclass(frozen=True)
@@ -73,9 +73,10 @@ class BoxWorld:
         Returns (depth float32 (H, W) [m], NaN where no box is hit; reliability float32 (H, W):
         0 where the first surface along the ray is glass, 0.5 where it is glossy, else 1). Depth
         passes through glass."""
-        rays_cam = pixel_rays(intrinsics, height, width).reshape(-1, 3)
-        R, o = T_world_camera[:3, :3], T_world_camera[:3, 3]
-        dirs = rays_cam @ R.T  # unit z in the camera, so the hit parameter t is the z-depth
+        o = T_world_camera[:3, 3]
+        # Unit z in the camera, so the hit parameter t is the z-depth.
+        dirs = world_rays(intrinsics, (height, width), T_world_camera[:3, :3]).reshape(-1, 3)
+        dirs = dirs.astype(np.float64)
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = 1.0 / dirs
         depth = np.full(len(dirs), np.inf)
