@@ -22,6 +22,14 @@ CONCEPT_MATERIALS: dict[str, Material] = {
 }
 
 
+#: How strongly a material shows its concept. Glass, mirrors and emitters make depth wrong
+#: wherever they are seen (full strength: M = 0, virtual hard obstacles). A glossy floor only
+#: partly reflects and its depth is mostly right, so it shows its concept at 0.55 and lands in
+#: the soft layer (M = 0.45, tau_h < M <= tau_s): at full strength every glossy floor pixel would
+#: raise a wall of virtual obstacles along its ray, in the air in front of the vehicle.
+CONCEPT_STRENGTH: dict[str, float] = {"glossy_surface": 0.55}
+
+
 class MaterialTeacher:
     """ReliabilityTeacher from material ids (and saturation, or the RGB image when saturation is
     not given). ``border_frac``: width of the soft border as a fraction of the image width."""
@@ -54,7 +62,8 @@ class MaterialTeacher:
         h, w = material.shape
         scores = {}
         for concept, mat in CONCEPT_MATERIALS.items():
-            scores[concept] = (material == MATERIAL_IDS[mat]).astype(np.float32)
+            strength = CONCEPT_STRENGTH.get(concept, 1.0)
+            scores[concept] = (material == MATERIAL_IDS[mat]).astype(np.float32) * np.float32(strength)
         if saturation is None:
             # No rendered exposure: clipped pixels of the image itself are overexposed.
             saturation = (np.asarray(rgb).max(axis=2) >= self.saturated_level).astype(np.float32)

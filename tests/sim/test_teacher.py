@@ -66,3 +66,18 @@ def test_on_a_rendered_glass_view(glass_scene, small_camera):
     glass = obs.material == MATERIAL_IDS[Material.GLASS]
     assert np.median(m[glass]) <= TAU_HARD
     assert np.median(m[~glass]) > 0.6
+
+
+def test_glossy_lands_in_the_soft_layer_and_glass_in_the_hard_one():
+    from trustnav_schemas.concepts import TAU_HARD, TAU_SOFT
+    from trustnav_sim.materials import MATERIAL_IDS, Material
+    from trustnav_sim.teacher import MaterialTeacher
+
+    material = np.full((40, 60), MATERIAL_IDS[Material.DIFFUSE], dtype=np.uint8)
+    material[:, :20] = MATERIAL_IDS[Material.GLOSSY]
+    material[:, 40:] = MATERIAL_IDS[Material.GLASS]
+    rgb = np.full((40, 60, 3), 120, dtype=np.uint8)
+    m = MaterialTeacher(border_frac=0.0).reliability(rgb, material=material)
+    assert TAU_HARD < m[20, 5] <= TAU_SOFT
+    assert m[20, 50] <= TAU_HARD
+    assert m[20, 30] == 1.0
