@@ -52,7 +52,7 @@ class MappingCore:
         if self._epoch_ns is None:
             self._epoch_ns = int(stamp_ns)
         center = obs.camera_position if center is None else np.asarray(center, dtype=np.float64)
-        # The world grid must cover the local grid and, ideally, what the camera sees from here.
+        # The world grid rolls with the vehicle so that the local grid always lies inside it.
         self.map.ensure_contains(self.local_lo(center), self.local_size)
         self.map.integrate(obs, (int(stamp_ns) - self._epoch_ns) * 1e-9)
         self.used_reliability = reliability is not None

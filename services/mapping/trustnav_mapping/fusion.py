@@ -58,6 +58,7 @@ class FusedMap:
         """Forget everything (after a relocalisation the old map is in the wrong frame)."""
         self.cells[:] = UNKNOWN
         self.origin_index = None
+        self._last_decay_s = -np.inf
 
     def ensure_contains(self, lo: np.ndarray, size: np.ndarray) -> None:
         """Make world voxels [lo, lo + size) part of the grid, recentring on them (and dropping

@@ -97,29 +97,10 @@ class NamespaceMapper:
         frame = self.frames.get(timeout=timeout_s)
         if frame is None:
             return False
-        depth = frame.depth_m()
-        problem = depth_problem(
-            depth, self.settings.min_valid_depth_fraction, self.settings.mapping.max_depth_m
-        )
-        if problem:
-            self._reject("depth", f"frame {frame.frame_id}: {problem}")
+        checked = self._check(frame)
+        if checked is None:
             return False
-        if self._last_stamp_ns is not None and frame.stamp_ns < self._last_stamp_ns:
-            # The bus passes a big step back only when the source restarted (a replay looping):
-            # the old map's times and poses belong to another run.
-            log.warning("%s: camera stamps went back: source restarted, map reset", self.namespace)
-            self.node.stats.count("source_restarts")
-            self.core.reset()
-            self.gate = self._new_gate()
-        T = frame.T_world_camera.matrix()
-        decision = self.gate.check(T, frame.stamp_ns)
-        if not decision.accept:
-            self._reject("pose", f"frame {frame.frame_id}: {decision.reason}")
-            return False
-        if decision.relocalised:
-            log.warning("%s: %s: map reset", self.namespace, decision.reason)
-            self.node.stats.count("relocalisations")
-            self.core.reset()
+        depth, T = checked
         reliability, clear_free_space = self._match_reliability(frame, depth.shape)
         K = frame.intrinsics
         started = time.perf_counter()
@@ -143,6 +124,35 @@ class NamespaceMapper:
             self._esdf = esdf
         self.publisher.put(to_message(esdf, frame.frame_id))
         return True
+
+    def _check(self, frame: RgbdFrame) -> tuple[np.ndarray, np.ndarray] | None:
+        """(depth [m], T_world_camera 4x4) of a usable frame; None (rejected, counted, logged)
+        for too little valid depth or a jumping pose. Resets the map when the source restarted or
+        the pose estimate relocalised."""
+        depth = frame.depth_m()
+        problem = depth_problem(
+            depth, self.settings.min_valid_depth_fraction, self.settings.mapping.max_depth_m
+        )
+        if problem:
+            self._reject("depth", f"frame {frame.frame_id}: {problem}")
+            return None
+        if self._last_stamp_ns is not None and frame.stamp_ns < self._last_stamp_ns:
+            # The bus passes a big step back only when the source restarted (a replay looping):
+            # the old map's times and poses belong to another run.
+            log.warning("%s: camera stamps went back: source restarted, map reset", self.namespace)
+            self.node.stats.count("source_restarts")
+            self.core.reset()
+            self.gate = self._new_gate()
+        T = frame.T_world_camera.matrix()
+        decision = self.gate.check(T, frame.stamp_ns)
+        if not decision.accept:
+            self._reject("pose", f"frame {frame.frame_id}: {decision.reason}")
+            return None
+        if decision.relocalised:
+            log.warning("%s: %s: map reset", self.namespace, decision.reason)
+            self.node.stats.count("relocalisations")
+            self.core.reset()
+        return depth, T
 
     def _match_reliability(
         self, frame: RgbdFrame, shape: tuple[int, int]
