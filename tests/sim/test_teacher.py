@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from trustnav_schemas.concepts import TAU_HARD
+from trustnav_schemas.concepts import TAU_HARD, TAU_SOFT
 from trustnav_sim.materials import MATERIAL_IDS, Material
 from trustnav_sim.render import Renderer
 from trustnav_sim.teacher import MaterialTeacher
@@ -69,10 +69,6 @@ def test_on_a_rendered_glass_view(glass_scene, small_camera):
 
 
 def test_glossy_lands_in_the_soft_layer_and_glass_in_the_hard_one():
-    from trustnav_schemas.concepts import TAU_HARD, TAU_SOFT
-    from trustnav_sim.materials import MATERIAL_IDS, Material
-    from trustnav_sim.teacher import MaterialTeacher
-
     material = np.full((40, 60), MATERIAL_IDS[Material.DIFFUSE], dtype=np.uint8)
     material[:, :20] = MATERIAL_IDS[Material.GLOSSY]
     material[:, 40:] = MATERIAL_IDS[Material.GLASS]
