@@ -41,12 +41,12 @@ def test_metrics_on_a_hand_made_case() -> None:
 
 
 def test_glare_includes_saturated_pixels_and_leaves_diffuse() -> None:
-    material = np.array([[1, 1, 4]], np.uint8)
-    rgb = np.array([[[255, 255, 255], [250, 240, 255], [255, 255, 255]]], np.uint8)
+    material = np.array([[1, 1, 4, 5]], np.uint8)
+    rgb = np.array([[[255, 40, 40], [249, 249, 249], [255, 255, 255], [0, 0, 0]]], np.uint8)
     classes = material_classes(material, rgb, NAMES)
-    np.testing.assert_array_equal(classes["glare"], [[True, False, True]])
-    np.testing.assert_array_equal(classes["diffuse"], [[False, True, False]])
-    np.testing.assert_array_equal(classes["glossy"], [[False, False, True]])
+    np.testing.assert_array_equal(classes["glare"], [[True, False, True, True]])
+    np.testing.assert_array_equal(classes["diffuse"], [[False, True, False, False]])
+    np.testing.assert_array_equal(classes["glossy"], [[False, False, True, False]])
 
 
 def _app() -> typer.Typer:

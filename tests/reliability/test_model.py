@@ -145,3 +145,24 @@ def _float64_reference(m: np.ndarray, grid: tuple[int, int], sub: int) -> np.nda
             block = m[ys[r] : ys[r + 1], xs[c] : xs[c + 1]]
             thumb[r, c] = block.mean() if block.size else 0.0
     return thumb.reshape(grid[0], sub, grid[1], sub).transpose(0, 2, 1, 3).reshape(-1, sub * sub)
+
+
+def test_folded_decoder_matches_the_trained_form(tiny_config: StudentConfig) -> None:
+    torch.manual_seed(0)
+    model = ReliabilityStudent(tiny_config)
+    h, w = tiny_config.input_height, tiny_config.input_width
+    with torch.no_grad():
+        for _ in range(3):  # non-trivial BatchNorm statistics to fold
+            model(torch.randn(2, 3, h, w), torch.rand(2, 2, h, w))
+    model.eval()
+    folded = model.folded()
+    rgb, depth = torch.randn(2, 3, h, w), torch.rand(2, 2, h, w)
+    with torch.no_grad():
+        a, b = model(rgb, depth), folded(rgb, depth)
+    assert float((a.reliability - b.reliability).abs().max()) < 1e-5
+    assert torch.equal(a.image_tokens, b.image_tokens)
+    assert sum(p.numel() for p in folded.decoder.parameters()) < sum(
+        p.numel() for p in model.decoder.parameters()
+    )
+    with pytest.raises(RuntimeError, match="already folded"):
+        folded.folded()

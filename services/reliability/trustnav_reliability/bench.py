@@ -147,20 +147,36 @@ def run_bench(
 def compare_variants(
     checkpoint: Path | None, repeats: int, warmup: int, threads: int | None = None
 ) -> dict[str, float]:
-    """Student at 240x320 under each speed-up tried: eager, eager channels-last, ONNX Runtime,
-    and ONNX Runtime at lower internal resolutions (frame still 240x320). Milliseconds."""
+    """Student at 240x320 under each speed-up tried, timed interleaved (round-robin) so that load
+    from other processes hits every variant alike: eager PyTorch (the reference), channels-last,
+    the folded decoder, ONNX Runtime, and ONNX Runtime at lower internal resolutions (the frame
+    stays 240x320). Median milliseconds per frame."""
     student, model_id = _student(checkpoint)
     rgb, depth = _frame(240, 320)
-    out: dict[str, float] = {}
-    for name, backend, size in (
-        ("eager", "eager", (240, 320)),
-        ("onnx", "onnx", (240, 320)),
-        ("onnx@192x256", "onnx", (192, 256)),
-        ("onnx@160x224", "onnx", (160, 224)),
-    ):
-        p = ReliabilityPredictor(student, model_id, backend, "cpu", size, threads)
-        out[name] = round(time_ms(lambda p=p: p.predict(rgb, depth), repeats, warmup), 2)
-    cl = ReliabilityPredictor(student, model_id, "eager", "cpu", (240, 320), threads)
-    cl.graph = cl.graph.to(memory_format=torch.channels_last)
-    out["eager-channels-last"] = round(time_ms(lambda: cl.predict(rgb, depth), repeats, warmup), 2)
-    return out
+    variants = {
+        "eager": ReliabilityPredictor(student, model_id, "eager", "cpu", None, threads, fold=False),
+        "eager-folded": ReliabilityPredictor(student, model_id, "eager", "cpu", None, threads),
+        "onnx": ReliabilityPredictor(student, model_id, "onnx", None, None, threads, fold=False),
+        "onnx-folded": ReliabilityPredictor(student, model_id, "onnx", None, None, threads),
+        "onnx-folded@192x256": ReliabilityPredictor(
+            student, model_id, "onnx", None, (192, 256), threads
+        ),
+        "onnx-folded@160x224": ReliabilityPredictor(
+            student, model_id, "onnx", None, (160, 224), threads
+        ),
+    }
+    channels_last = ReliabilityPredictor(
+        student, model_id, "eager", "cpu", None, threads, fold=False
+    )
+    channels_last.graph = channels_last.graph.to(memory_format=torch.channels_last)
+    variants["eager-channels-last"] = channels_last
+    samples: dict[str, list[float]] = {name: [] for name in variants}
+    for _ in range(warmup):
+        for predictor in variants.values():
+            predictor.predict(rgb, depth)
+    for _ in range(repeats):
+        for name, predictor in variants.items():
+            t0 = time.perf_counter()
+            predictor.predict(rgb, depth)
+            samples[name].append((time.perf_counter() - t0) * 1e3)
+    return {name: round(statistics.median(v), 2) for name, v in samples.items()}

@@ -1,7 +1,7 @@
 """Evaluation of a student checkpoint against a dataset's teacher maps, at the frames' resolution.
 
 Metrics are defined in metrics.ReliabilityMetrics. Glare pixels come from the dataset itself: the
-emitter material (light sources) or RGB saturated in all three channels (>= 250, overexposure).
+emitter material (light sources) or a saturated RGB channel (>= 250, the teacher's overexposure).
 """
 
 from __future__ import annotations

@@ -15,7 +15,8 @@ from trustnav_schemas.concepts import TAU_HARD, TAU_SOFT
 logger = logging.getLogger(__name__)
 
 RECALL_CLASSES = ("glass", "mirror", "glossy", "glare")
-#: Pixels whose three channels are all at least this are saturated (counted as glare).
+#: Pixels with a channel at least this are saturated (counted as glare), as the simulator's
+#: material teacher marks overexposure when no rendered exposure is given.
 SATURATED_RGB = 250
 ECE_BINS = 10
 
@@ -34,8 +35,9 @@ def material_classes(material: np.ndarray, rgb: np.ndarray, names: Mapping[int, 
     """Boolean (H, W) masks for glass, mirror, glossy, glare and diffuse.
 
     glass/mirror/glossy: the simulator's material label. glare: an emitter (light source) pixel,
-    or a pixel whose RGB is saturated in all three channels (>= 250): overexposure whatever
-    surface caused it, e.g. a lamp's reflection on a glossy floor (classes may overlap).
+    or a pixel with a saturated channel (>= 250, the material teacher's overexposure test):
+    overexposure whatever surface caused it, e.g. a lamp's reflection on a glossy floor (classes
+    may overlap).
     diffuse: the diffuse material minus glare pixels; "none" (no surface hit) is in no class."""
     by_name = {name: mid for mid, name in names.items()}
 
@@ -43,7 +45,7 @@ def material_classes(material: np.ndarray, rgb: np.ndarray, names: Mapping[int, 
         mid = by_name.get(name)
         return material == mid if mid is not None else np.zeros(material.shape, dtype=bool)
 
-    saturated = np.all(rgb >= SATURATED_RGB, axis=-1)
+    saturated = rgb.max(axis=-1) >= SATURATED_RGB
     glare = of("emitter") | saturated
     return {
         "glass": of("glass"),

@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 from transformers import SegformerConfig
-from transformers.models.segformer.modeling_segformer import SegformerDecodeHead, SegformerModel
+from transformers.models.segformer.modeling_segformer import SegformerModel
 
 from trustnav_reliability.config import StudentConfig
 
@@ -39,7 +39,7 @@ class StudentOutput(NamedTuple):
 
 
 def segformer_config(config: StudentConfig) -> SegformerConfig:
-    """transformers' SegformerConfig for the student's MiT encoder and all-MLP decoder."""
+    """transformers' SegformerConfig for the student's MiT encoder."""
     return SegformerConfig(
         num_channels=3,
         num_encoder_blocks=4,
@@ -51,8 +51,6 @@ def segformer_config(config: StudentConfig) -> SegformerConfig:
         num_attention_heads=list(config.num_attention_heads),
         mlp_ratios=[config.mlp_ratio] * 4,
         drop_path_rate=config.drop_path_rate,
-        decoder_hidden_size=config.decoder_hidden_size,
-        num_labels=1,
         reshape_last_stage=True,
     )
 
@@ -149,6 +147,71 @@ def _block_average_matrix(n: int, bins: int) -> np.ndarray:
     return out
 
 
+class AllMlpDecoder(nn.Module):
+    """SegFormer's all-MLP decoder, in NCHW with 1x1 convolutions (the same maps as its per-token
+    Linear layers, without the token/NCHW transposes that make CPU upsampling copy).
+
+    features: four (B, C_s, H_s, W_s) maps -> logits (B, 1, H_0, W_0) at stage 0's resolution."""
+
+    def __init__(self, hidden_sizes: tuple[int, ...], width: int, dropout: float = 0.1) -> None:
+        super().__init__()
+        self.proj = nn.ModuleList(nn.Conv2d(c, width, kernel_size=1) for c in hidden_sizes)
+        self.fuse = nn.Conv2d(width * len(hidden_sizes), width, kernel_size=1, bias=False)
+        self.norm = nn.BatchNorm2d(width)
+        self.dropout = nn.Dropout(dropout)
+        self.classifier = nn.Conv2d(width, 1, kernel_size=1)
+
+    def forward(self, features: list[torch.Tensor] | tuple[torch.Tensor, ...]) -> torch.Tensor:
+        size = features[0].shape[-2:]
+        ups = [
+            F.interpolate(p(f), size=size, mode="bilinear", align_corners=False)
+            for p, f in zip(self.proj, features, strict=True)
+        ]
+        # SegFormer concatenates the deepest stage first.
+        x = self.norm(self.fuse(torch.cat(ups[::-1], dim=1)))
+        return self.classifier(self.dropout(F.relu(x)))
+
+    @torch.no_grad()
+    def folded(self) -> FoldedMlpDecoder:
+        """The same function for inference with the fuse conv and BatchNorm folded into the
+        per-stage projections. Exact because bilinear upsampling commutes with per-pixel linear
+        maps (its weights sum to one): fuse(cat(up(P_s f_s))) = sum_s up(W_s P_s f_s). The fuse
+        then runs at each stage's own resolution, not 4D -> D at H/4 (13x fewer MACs at 240x320)."""
+        if self.training:
+            raise RuntimeError("fold the decoder in eval mode (BatchNorm uses running statistics)")
+        width = self.fuse.out_channels
+        n = len(self.proj)
+        scale = self.norm.weight / torch.sqrt(self.norm.running_var + self.norm.eps)
+        shift = self.norm.bias - self.norm.running_mean * scale
+        fuse = self.fuse.weight[:, :, 0, 0]  # (D, n*D), blocks ordered deepest stage first
+        folded = FoldedMlpDecoder([p.in_channels for p in self.proj], width)
+        for s, p in enumerate(self.proj):
+            block = fuse[:, (n - 1 - s) * width : (n - s) * width]  # (D, D)
+            w = scale[:, None] * (block @ p.weight[:, :, 0, 0])
+            b = scale * (block @ p.bias)
+            folded.proj[s].weight.copy_(w[:, :, None, None])
+            folded.proj[s].bias.copy_(b + (shift if s == 0 else 0.0))
+        folded.classifier.load_state_dict(self.classifier.state_dict())
+        return folded.eval()
+
+
+class FoldedMlpDecoder(nn.Module):
+    """Inference form of AllMlpDecoder (see AllMlpDecoder.folded): logits = classifier(relu(
+    sum_s up(proj_s(f_s))))."""
+
+    def __init__(self, hidden_sizes: list[int], width: int) -> None:
+        super().__init__()
+        self.proj = nn.ModuleList(nn.Conv2d(c, width, kernel_size=1) for c in hidden_sizes)
+        self.classifier = nn.Conv2d(width, 1, kernel_size=1)
+
+    def forward(self, features: list[torch.Tensor] | tuple[torch.Tensor, ...]) -> torch.Tensor:
+        size = features[0].shape[-2:]
+        x = self.proj[0](features[0])
+        for p, f in zip(self.proj[1:], features[1:], strict=True):
+            x = x + F.interpolate(p(f), size=size, mode="bilinear", align_corners=False)
+        return self.classifier(F.relu(x))
+
+
 class ReliabilityStudent(nn.Module):
     """MiT-B0 + depth fusion at all four scales + all-MLP decoder -> sigmoid reliability map.
 
@@ -166,9 +229,19 @@ class ReliabilityStudent(nn.Module):
             nn.Conv2d(dc, hc, kernel_size=1)
             for dc, hc in zip(config.depth_channels, config.hidden_sizes, strict=True)
         )
-        self.decoder = SegformerDecodeHead(seg_config)
+        self.decoder: nn.Module = AllMlpDecoder(config.hidden_sizes, config.decoder_hidden_size)
         size = (config.input_height, config.input_width)
         self.patch_tokens = PatchTokenPool(size, config.token_grid, config.patch_token_sub)
+
+    def folded(self) -> ReliabilityStudent:
+        """An eval-mode copy with the decoder folded for inference (same outputs, fewer MACs)."""
+        if not isinstance(self.decoder, AllMlpDecoder):
+            raise RuntimeError("this student's decoder is already folded")
+        copy = ReliabilityStudent(self.config)
+        copy.load_state_dict(self.state_dict())
+        copy.eval()
+        copy.decoder = copy.decoder.folded()
+        return copy.to(next(self.parameters()).device)
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> StudentOutput:
         expected = (self.config.input_height, self.config.input_width)

@@ -100,7 +100,8 @@ class ReliabilityPredictor:
     backend "eager": PyTorch on ``device`` (CUDA when present by default). backend "onnx": ONNX
     Runtime on CPU (or its CUDA provider when installed), the graph exported once per model id and
     input size into the user cache. ``input_size`` (h, w) overrides the resolution the network runs
-    at (lower is faster; the token grid follows it)."""
+    at (lower is faster; the token grid follows it). ``fold`` runs the decoder in its folded,
+    mathematically equivalent inference form (AllMlpDecoder.folded)."""
 
     def __init__(
         self,
@@ -111,13 +112,15 @@ class ReliabilityPredictor:
         input_size: tuple[int, int] | None = None,
         threads: int | None = None,
         onnx_path: Path | None = None,
+        fold: bool = True,
     ) -> None:
         if backend not in ("eager", "onnx"):
             raise ValueError(f"backend must be 'eager' or 'onnx', got {backend!r}")
         self.model_id = model_id
         self.backend = backend
         size = input_size or (student.config.input_height, student.config.input_width)
-        self.student = with_input_size(student.eval(), size)
+        resized = with_input_size(student.eval(), size)
+        self.student = resized.folded() if fold else resized
         self.config = self.student.config
         self.size = size
         if threads is not None:
@@ -130,7 +133,8 @@ class ReliabilityPredictor:
             import onnxruntime as ort
 
             self.device = torch.device("cpu")
-            path = onnx_path or _cache_dir() / f"{model_id}_{size[0]}x{size[1]}.onnx"
+            variant = "folded" if fold else "plain"
+            path = onnx_path or _cache_dir() / f"{model_id}_{size[0]}x{size[1]}_{variant}.onnx"
             if not path.is_file():
                 t0 = time.monotonic()
                 export_onnx(self.student, path)

@@ -370,6 +370,7 @@ def _fit(cfg: TrainConfig, data: DataSplits, ddp: _Dist) -> dict[str, Any]:
     if cfg.max_steps is not None:
         total_steps = min(total_steps, cfg.max_steps)
     started = time.monotonic()
+    log_every = max(1, len(train_loader) // 10)
     card: dict[str, Any] = {}
     with _progress(cfg.progress and ddp.main) as progress:
         for epoch in range(start_epoch, cfg.epochs):
@@ -406,9 +407,13 @@ def _fit(cfg: TrainConfig, data: DataSplits, ddp: _Dist) -> dict[str, Any]:
                 for k, v in terms.as_floats().items():
                     sums[k] = sums.get(k, 0.0) + v
                 shown = " ".join(f"{k} {v / batches:.4f}" for k, v in sums.items())
-                progress.update(
-                    task, advance=1, terms=f"{shown} lr {optimizer.param_groups[0]['lr']:.2e}"
-                )
+                shown += f" lr {optimizer.param_groups[0]['lr']:.2e}"
+                progress.update(task, advance=1, terms=shown)
+                if ddp.main and not progress.console.is_terminal and batches % log_every == 0:
+                    # No live bar in a log file or under torchrun: a line every tenth of an epoch.
+                    logger.info(
+                        "epoch %d step %d/%d: %s", epoch + 1, batches, len(train_loader), shown
+                    )
             train_means = {k: v / max(1, batches) for k, v in sums.items()}
             val = (
                 validate(model, val_loader, cfg, data.material_names, ddp)
