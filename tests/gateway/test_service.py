@@ -195,6 +195,8 @@ def test_06_link_loss_is_reported_and_hold_is_commanded_on_recovery(stack):
 def test_07_cli_hold_and_pattern(stack):
     runner = CliRunner()
     connect = ["--connect", stack.endpoint]
+    missing = runner.invoke(vehicle_app, ["arm", "--namespace", "uav9", "--timeout", "1", *connect])
+    assert missing.exit_code == 1 and json.loads(missing.stdout)["result"] == "NO_GATEWAY"
     result = runner.invoke(vehicle_app, ["hold", *connect])
     assert result.exit_code == 0, result.output
     wait_state(stack, lambda s: s.supervisor == "holding: commanded")

@@ -110,6 +110,13 @@ def _send(namespace: str, connect: list[str] | None, timeout: float, **fields) -
 
     command = VehicleCommand(stamp_ns=time.time_ns(), command_id=next(_ids), source="cli", **fields)
     with _node(namespace, connect) as node:
+        if not _gateway_alive(node, namespace, min(timeout, 3.0)):
+            return {
+                "command_id": command.command_id,
+                "accepted": False,
+                "result": "NO_GATEWAY",
+                "message": f"no vehicle_gateway is alive in namespace {namespace!r}",
+            }
         try:
             result = node.request(keys.VEHICLE_COMMAND.at(namespace), command, timeout=timeout)
         except RequestError as error:
@@ -120,6 +127,22 @@ def _send(namespace: str, connect: list[str] | None, timeout: float, **fields) -
                 "message": str(error),
             }
     return result.model_dump(exclude={"stamp_ns"})
+
+
+def _gateway_alive(node, namespace: str, timeout: float) -> bool:
+    """Wait for the gateway's liveliness token. Besides telling a missing gateway apart, the round
+    trip lets a just-opened session learn the routes: a query sent at once can miss the queryable
+    (seen about one time in three on one machine)."""
+    from trustnav_schemas import keys
+
+    expr = f"{keys.ROOT}/{namespace}/{keys.HEALTH_STREAM}/vehicle_gateway/*"
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for reply in node.session.liveliness().get(expr, timeout=0.5):
+            if reply.ok is not None:
+                return True
+        node.wait(0.1)
+    return False
 
 
 def _finish(result: dict) -> None:
