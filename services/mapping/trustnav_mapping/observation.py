@@ -68,11 +68,12 @@ def observe(
     (depth only: every pixel is trusted). clear_free_space: False adds obstacles only (used when a
     frame's reliability map is missing while the service otherwise has them).
 
-    Everything is read at every config.stride_for()-th pixel (rays under a voxel apart at far_m).
-    Points along rays (virtual obstacles and free space) are placed at the depths
-    config.virtual_depths() gives, and at each depth t only every ray_strides()-th of those pixels
-    is used: neighbouring samples stay under a voxel apart in every direction, so no voxel in the
-    frustum is skipped and none is sampled needlessly often.
+    Depth points come from every config.stride_for()-th pixel (rays under a voxel apart at
+    far_m). Points along rays (virtual obstacles and free space) are placed at the depths
+    config.virtual_depths() gives, from pixels on a grid half as coarse (so that the stride each
+    depth needs is met closely) and at each depth t only from every ray_strides()-th of those:
+    neighbouring samples stay under a voxel apart in every direction, so no voxel in the frustum
+    is skipped and none is sampled needlessly often. pixel_counts are on that finer grid.
     """
     depth = np.asarray(depth)
     if depth.ndim != 2 or depth.shape[0] < 2 or depth.shape[1] < 2:
@@ -83,7 +84,8 @@ def observe(
     T = check_pose(T_world_camera)
     m = None if reliability is None else reliability_as_float(reliability, depth.shape)
 
-    base = config.stride_for(intrinsics[0], intrinsics[1])
+    stride = config.stride_for(intrinsics[0], intrinsics[1])
+    base = max(1, stride // 2)
     d = subsample(depth, base).astype(np.float32)
     rays = world_rays(intrinsics, depth.shape, T[:3, :3], base)
     origin = T[:3, 3].astype(np.float32)
@@ -98,7 +100,7 @@ def observe(
         soft = (ms > config.tau_hard) & (ms <= config.tau_soft)
         reliable = ms > config.tau_soft
 
-    depth_points = backproject(depth, intrinsics, T, config.near_m, config.far_m, base)
+    depth_points = backproject(depth, intrinsics, T, config.near_m, config.far_m, stride)
 
     depths = config.virtual_depths()
     strides = ray_strides(config, depths, min(intrinsics[0], intrinsics[1]), base)
