@@ -222,8 +222,11 @@ def bench_dataset(
         typer.Option("--scenes", help="scenes to generate (default 2 per worker)", min=1),
     ] = None,
     samples_per_scene: Annotated[
-        int, typer.Option("--samples-per-scene", help="samples per scene", min=1)
-    ] = 8,
+        int,
+        typer.Option(
+            "--samples-per-scene", help="samples per scene (as `dataset generate`'s default)", min=1
+        ),
+    ] = 16,
     seed: Annotated[int, typer.Option("--seed", help="dataset seed", min=0)] = 0,
 ) -> None:
     """Samples per second of dataset generation with warm worker processes.
