@@ -195,8 +195,11 @@ class Supervisor:
         self, now_ns: int, decision: str, reason: str, trajectory_stamp_ns: int | None = None
     ) -> None:
         self.counters[f"safety_{decision}"] += 1
-        level = logging.DEBUG if decision == "accept" else logging.WARNING
-        if decision in ("resume", "hold") and not reason.startswith(("link", "tracking")):
+        if decision == "accept":
+            level = logging.DEBUG  # one per plan: the counters and events carry them
+        elif decision in ("reject", "brake") or reason.startswith("link lost"):
+            level = logging.WARNING
+        else:
             level = logging.INFO
         logger.log(level, "supervisor %s: %s", decision, reason)
         self.events.append(
