@@ -22,6 +22,7 @@ logger = logging.getLogger(__name__)
 
 _ID = {m: np.uint8(i) for m, i in MATERIAL_IDS.items()}
 _TEXTURE_SIZE = 512  # texels per side of the tiling noise texture (power of two)
+_REMAP_COLUMNS = 1024  # texture lookups are laid out in rows this wide (OpenCV wants < 2**15)
 _TEXEL_M = 0.012  # texel edge on the surface [m]: ~one matching pixel at 5 m
 _DETAIL_M = 2.5  # surfaces nearer than this [m] gain a texture octave 4x finer
 _MAX_EDGE_M = 0.75  # faces are tessellated so baked light varies smoothly across them
@@ -37,6 +38,7 @@ _GLOSSY_REFLECTANCE = 0.35
 _EMITTER_RADIANCE = np.array([4.0, 3.9, 3.6], dtype=np.float32)
 _BLOOM_SIGMA = 0.02  # bloom kernel sigma as a fraction of the image width
 _BLOOM_GAIN = 0.6
+_BLOOM_SHRINK = 4  # the bloom is blurred at 1 / this resolution
 _NOISE_DN = 1.0  # sensor noise, grey levels (0..255)
 
 
@@ -264,6 +266,11 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
+def _gather(a: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Columns k of a (r, n) -> (r, len(k)) (np.take is several times faster than a[:, k])."""
+    return np.take(a, k, axis=1)
+
+
 class Renderer:
     """Renders Observations of one scene (the ray-casting structures are built once, here)."""
 
@@ -280,7 +287,7 @@ class Renderer:
         self.stereo_config = stereo or StereoConfig()
         self._matcher = StereoMatcher(self.stereo_config)
         self._geometry = _Geometry(scene, threads)
-        self._texture = _noise_texture().ravel()
+        self._texture = _noise_texture()
         cam, s = self.camera, self.stereo_config.scale
         fx, fy, cx, cy = cam.intrinsics()
         # Matching images: s times the columns; matching column s*u looks exactly along output
@@ -294,25 +301,25 @@ class Renderer:
         pad = 16
         self._noise = np.round(
             noise_rng.normal(0.0, _NOISE_DN, (3, cam.height + pad, cam.width * s + pad))
-        ).astype(np.int16)
-        self._gamma = (np.power(np.linspace(0.0, 1.0, 1024), 1 / 2.2) * 255.0 + 0.5).astype(
-            np.int16
-        )
+        ).astype(np.float32)
 
     # --- shading -------------------------------------------------------------------------------
 
     def _sample(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Bilinear lookup of the tiling texture at texel coordinates u, v (n,) -> (n,)."""
-        u0, v0 = np.floor(u), np.floor(v)
-        fu, fv = u - u0, v - v0
-        m = _TEXTURE_SIZE - 1
-        iu, iv = u0.astype(np.int32) & m, v0.astype(np.int32) & m
-        iu1 = (iu + 1) & m
-        row0, row1 = iv * _TEXTURE_SIZE, ((iv + 1) & m) * _TEXTURE_SIZE
-        tex = self._texture
-        top = np.take(tex, row0 + iu) * (1 - fu) + np.take(tex, row0 + iu1) * fu
-        bottom = np.take(tex, row1 + iu) * (1 - fu) + np.take(tex, row1 + iu1) * fu
-        return top * (1 - fv) + bottom * fv
+        import cv2
+
+        n = len(u)
+        rows = -(-n // _REMAP_COLUMNS)
+        maps = np.zeros((2, rows * _REMAP_COLUMNS), np.float32)
+        maps[0, :n], maps[1, :n] = u, v
+        maps -= np.floor(maps * (1.0 / _TEXTURE_SIZE)) * _TEXTURE_SIZE  # into [0, S]
+        maps = maps.reshape(2, rows, _REMAP_COLUMNS)
+        # One C pass instead of four gathers; the wrap border joins the tile's edges.
+        texels = cv2.remap(
+            self._texture, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP
+        )
+        return texels.reshape(-1)[:n]
 
     def _diffuse(
         self, p: np.ndarray, tri: np.ndarray, bary: np.ndarray, dist: np.ndarray
@@ -355,8 +362,10 @@ class Renderer:
             rad = np.zeros((3, len(t)), np.float32)
             opaque = np.flatnonzero((mat == _ID[Material.DIFFUSE]) | (mat == _ID[Material.GLOSSY]))
             if len(opaque):
-                p = (o if o.shape[1] == 1 else o[:, opaque]) + d[:, opaque] * t[opaque]
-                rad[:, opaque] = self._diffuse(p, tri[opaque], bary[:, opaque], t[opaque])
+                to = t[opaque]
+                p = _gather(d, opaque) * to
+                p += o if o.shape[1] == 1 else _gather(o, opaque)
+                rad[:, opaque] = self._diffuse(p, tri[opaque], _gather(bary, opaque), to)
             rad[:, mat == _ID[Material.EMITTER]] = _EMITTER_RADIANCE[:, None]
             rays = self._spawn(o, d, t, tri, mat, rad, left, weight)
             if weight is not None:
@@ -388,8 +397,9 @@ class Renderer:
         if len(special) == 0:
             return None
         ms = mat[special]
-        dk = d[:, special]
-        p = (o if o.shape[1] == 1 else o[:, special]) + dk * t[special]
+        dk = _gather(d, special)
+        p = dk * t[special]
+        p += o if o.shape[1] == 1 else _gather(o, special)
         nrm = np.take(g.attr[_N], tri[special], axis=1)
         facing = _dot(dk, nrm)  # < 0: the ray arrives on the outside of the face
         nrm *= np.where(facing < 0, 1.0, -1.0).astype(np.float32)  # the normal on the ray's side
@@ -403,7 +413,7 @@ class Renderer:
         reflect[:, glass & ~entering] = 0.0  # leaving a thin pane: straight on, no reflection
         through = np.where(entering, 1.0 - fresnel, 0.0) * _GLASS_TRANSMISSION[:, None]
         through[:, glass & ~entering] = 1.0
-        base = np.ones((3, 1), np.float32) if weight is None else weight[:, special]
+        base = np.ones((3, 1), np.float32) if weight is None else _gather(weight, special)
         bounces = left[special]
         # Entering glass spends a bounce and leaves the pane on its far side; leaving a pane
         # (only rays that start inside one) carries on without spending one.
@@ -441,23 +451,37 @@ class Renderer:
         [0, 1]). Light past white blooms into its neighbourhood before the sensor clips it."""
         import cv2
 
-        peak = radiance.max(axis=0)
-        excess = np.maximum(peak - 1.0, 0.0)
-        if excess.any():
-            sigma = _BLOOM_SIGMA * radiance.shape[2] / self.stereo_config.scale
-            bloom = cv2.GaussianBlur(
-                excess, (0, 0), sigmaX=sigma * self.stereo_config.scale, sigmaY=sigma
-            )
-            bloom *= _BLOOM_GAIN
+        peak = np.maximum(np.maximum(radiance[0], radiance[1]), radiance[2])
+        if peak.max() > 1.0:
+            bloom = self._bloom(np.maximum(peak - 1.0, 0.0))
             radiance = radiance + bloom
-            peak = peak + bloom
+            peak += bloom
         saturation = np.clip((peak - 0.9) / 0.4, 0.0, 1.0)
-        h, w = peak.shape
+        _, h, w = radiance.shape
         dy, dx = rng.integers(0, 16, 2)
-        level = (np.clip(radiance, 0.0, 1.0) * 1023.0 + 0.5).astype(np.int16)
-        encoded = np.take(self._gamma, level) + self._noise[:, dy : dy + h, dx : dx + w]
-        image = np.clip(encoded, 0, 255).astype(np.uint8)
-        return np.ascontiguousarray(image.transpose(1, 2, 0)), saturation
+        linear = np.clip(radiance, 0.0, 1.0).reshape(3 * h, w)
+        encoded = cv2.pow(linear, 1.0 / 2.2).reshape(3, h, w)
+        encoded *= 255.0
+        encoded += self._noise[:, dy : dy + h, dx : dx + w]
+        encoded += 0.5
+        image = np.clip(encoded, 0.0, 255.0).astype(np.uint8)
+        return cv2.merge(list(image)), saturation
+
+    def _bloom(self, excess: np.ndarray) -> np.ndarray:
+        """float32 (H, W): the bloom of ``excess`` (H, W), light past white. The kernel is wide
+        (sigma 2% of the image width), so it is blurred at a quarter of the resolution."""
+        import cv2
+
+        h, w = excess.shape
+        s = self.stereo_config.scale
+        sigma = _BLOOM_SIGMA * w / s  # rows; columns are s times denser
+        small_size = (max(1, w // _BLOOM_SHRINK), max(1, h // _BLOOM_SHRINK))
+        small = cv2.resize(excess, small_size, interpolation=cv2.INTER_AREA)
+        fy, fx = small_size[1] / h, small_size[0] / w
+        small = cv2.GaussianBlur(small, (0, 0), sigmaX=sigma * s * fx, sigmaY=sigma * fy)
+        bloom = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+        bloom *= _BLOOM_GAIN
+        return bloom
 
     def _primary(self, T_world_camera: np.ndarray, budget: int = 3):
         """Render one matching-resolution view: radiance (3, H, sW) and its primary cast."""
