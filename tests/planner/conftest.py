@@ -24,7 +24,7 @@ def make_sample(rng: np.random.Generator, yaw: float) -> dict:
     traj = np.stack([speed * t, bend * t**2, 0.05 * t], axis=-1).astype(np.float32)
     t_world_ego = np.eye(4)
     t_world_ego[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
-    t_world_ego[:3, 3] = rng.uniform(-2, 2, 3)
+    t_world_ego[:3, 3] = [*rng.uniform(-2, 2, 2), rng.uniform(1.0, 2.0)]
     t_world_camera = t_world_ego.copy()
     t_world_camera[:3, :3] = t_world_ego[:3, :3] @ R_EGO_CAMERA
     teacher = np.ones((HEIGHT, WIDTH), np.float32)
@@ -66,6 +66,16 @@ def tiny_dataset(tmp_path_factory) -> Path:
                 compress=False,
             ).to_json()
         )
+    from trustnav_sim.scene import Box, Light, Scene, save_scene
+
+    (root / "scenes").mkdir()
+    room = Scene(
+        name="scene-0",
+        bounds=((-10.0, -10.0, 0.0), (10.0, 10.0, 4.0)),
+        boxes=[Box(center=(4.0, 0.0, 1.5), size=(0.5, 3.0, 3.0), material="glass")],
+        lights=[Light(position=(0.0, 0.0, 3.5), intensity=1.0)],
+    )
+    save_scene(room, root / "scenes" / "scene-0.json")
     write_manifest(
         root,
         {

@@ -160,3 +160,145 @@ def run_bench(
     return BenchResult(
         default_ms, fast_ms, k, steps, fast_steps, peak, count_parameters(checkpoint.model), summary
     )
+
+
+def _sample_inputs(
+    sample,
+    image_tokens: np.ndarray,
+    checkpoint: PlannerCheckpoint,
+    field,
+    extent_m: float,
+    res: float,
+):
+    """Messages for one dataset sample: start state, goal, an ESDF of the TRUE geometry around the
+    start (hard layer; soft layer free), and a reliability map carrying F_I and F_S (from the teacher)."""
+    from trustnav_schemas.concepts import reliability_patch_tokens
+
+    start = sample.start_position
+    yaw = sample.start_yaw
+    rot = sample.T_world_ego[:3, :3]
+    state = VehicleState.example().model_copy(
+        update={
+            "stamp_ns": STAMP,
+            "pose": Pose(position=tuple(start), orientation=quaternion_from_yaw(yaw)),
+            "velocity": tuple(float(v) for v in rot @ sample.v0),
+        }
+    )
+    goal = Goal(
+        stamp_ns=STAMP,
+        goal_id=1,
+        position=tuple(float(v) for v in sample.to_world(sample.goal[None])[0]),
+    )
+    n = round(2 * extent_m / res)
+    nz = round(3.0 / res)
+    origin = (start[0] - extent_m, start[1] - extent_m, max(0.05, start[2] - 1.5))
+    hard = field.grid(origin, res, (n, n, nz))
+    esdf = EsdfMap(
+        stamp_ns=STAMP,
+        source_frame_id=0,
+        origin=tuple(float(v) for v in origin),
+        resolution_m=res,
+        truncation_m=2.0,
+        hard=np.clip(hard, -2, 2).astype(np.float32),
+        soft=np.full(hard.shape, 2.0, np.float32),
+        observed=np.ones(hard.shape, np.uint8),
+        used_reliability=True,
+    )
+    mc = checkpoint.model.config
+    grid = (8, 10) if mc.n_reliability_tokens == 80 else (1, mc.n_reliability_tokens)
+    side = round(mc.reliability_token_dim**0.5)
+    rel = ReliabilityMap(
+        stamp_ns=STAMP,
+        camera="eval",
+        source_frame_id=0,
+        source_stamp_ns=STAMP,
+        reliability=(np.clip(sample.teacher, 0, 1) * 255).astype(np.uint8),
+        image_tokens=image_tokens.astype(np.float16),
+        image_token_grid=(1, image_tokens.shape[0]),
+        reliability_tokens=reliability_patch_tokens(sample.teacher, grid, side).astype(np.float16),
+        reliability_token_grid=grid,
+        model_id="teacher",
+    )
+    return state, goal, esdf, rel
+
+
+def fast_sampling_quality(
+    checkpoint_dir: Path,
+    data_dir: Path,
+    features_dir: Path | None = None,
+    split: str = "test",
+    n_samples: int = 20,
+    k: int = 16,
+    steps: int = 10,
+    fast_steps: int = 4,
+    threads: int = 1,
+    radius_m: float = 0.3,
+) -> dict[str, dict[str, float]]:
+    """What fewer steps cost, on dataset samples with the TRUE geometry as the ESDF (guidance and
+    scoring alike): default plans from noise, fast plans from noise, and fast plans warm-started
+    from the default plan one waypoint later. Per setting: mean goal distance to the (sub-)goal,
+    min clearance, violation share (true distance < radius), plan ms."""
+    from trustnav_schemas.dataset import open_dataset
+    from trustnav_sim.scene import load_scene
+    from trustnav_sim.truth import TrueDistanceField
+
+    checkpoint = load_checkpoint(checkpoint_dir)
+    features_dir = Path(features_dir) if features_dir is not None else Path(data_dir) / "features"
+    with np.load(features_dir / f"{split}.npz") as npz:
+        image_tokens = npz["image_tokens"].astype(np.float32)
+    dataset = open_dataset(data_dir, split, verify="fast")
+    planners = {
+        name: Planner(
+            checkpoint,
+            PlannerConfig(
+                sampler=SamplerConfig(num_candidates=k, steps=s, fast_steps=fast_steps),
+                threads=threads,
+                seed=0,
+            ),
+            planner_id=name,
+        )
+        for name, s in (("default", steps), ("fast-cold", fast_steps))
+    }
+    rows: dict[str, list[dict[str, float]]] = {"default": [], "fast-cold": [], "fast-warm": []}
+    fields: dict[str, TrueDistanceField] = {}
+    for i in range(min(n_samples, len(dataset))):
+        sample = dataset[i]
+        if sample.scene_id not in fields:
+            fields[sample.scene_id] = TrueDistanceField(
+                load_scene(dataset.scene_file(sample.scene_id))
+            )
+        field = fields[sample.scene_id]
+        state, goal, esdf, rel = _sample_inputs(
+            sample, image_tokens[i], checkpoint, field, 5.0, 0.1
+        )
+        default = planners["default"].plan(state, goal, esdf, rel, now_ns=STAMP)
+        cold = planners["fast-cold"].plan(state, goal, esdf, rel, now_ns=STAMP)
+        dt_ns = int(default.dt_s * 1e9)
+        moved = state.model_copy(
+            update={
+                "stamp_ns": STAMP + dt_ns,
+                "pose": Pose(
+                    position=tuple(float(v) for v in default.waypoints[1]),
+                    orientation=state.pose.orientation,
+                ),
+            }
+        )
+        warm = planners["default"].plan(
+            moved, goal, esdf, rel, now_ns=STAMP + dt_ns, previous=default
+        )
+        for name, traj in (("default", default), ("fast-cold", cold), ("fast-warm", warm)):
+            true = field.distance(traj.waypoints.astype(np.float64))
+            rows[name].append(
+                {
+                    "subgoal_distance_m": float(traj.cost_terms["goal"]) ** 0.5,
+                    "min_clearance_m": float(true.min()) - radius_m,
+                    "violation": float((true < radius_m).mean()),
+                    "plan_ms": traj.latency_ms,
+                }
+            )
+    dataset.close()
+    return {
+        name: {m: float(np.mean([r[m] for r in values])) for m in values[0]}
+        for name, values in rows.items()
+        if values
+    }

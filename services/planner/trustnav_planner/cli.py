@@ -148,6 +148,23 @@ def bench(
     ] = 4,
     repeats: Annotated[int, typer.Option("--repeats", min=2, help="Timed plans per setting.")] = 20,
     threads: Annotated[int, typer.Option("--threads", min=1, help="torch intra-op threads.")] = 1,
+    quality_data: Annotated[
+        Path | None,
+        typer.Option(
+            "--quality-data",
+            help="Dataset directory: also measure what the fast setting costs in quality on its "
+            "test split (needs --checkpoint; table on stderr).",
+        ),
+    ] = None,
+    features: Annotated[
+        Path | None,
+        typer.Option(
+            "--features", help="Features directory for --quality-data (default DATA/features)."
+        ),
+    ] = None,
+    quality_samples: Annotated[
+        int, typer.Option("--quality-samples", min=1, help="Samples for --quality-data.")
+    ] = 20,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print one JSON object on stdout.")
     ] = False,
@@ -168,6 +185,25 @@ def bench(
             name,
             ", ".join(f"{t} {v:.3f}" for t, v in costs.items()),
         )
+    if quality_data is not None:
+        if checkpoint is None:
+            raise typer.BadParameter("--quality-data needs a trained --checkpoint")
+        from trustnav_planner.bench import fast_sampling_quality
+
+        quality = fast_sampling_quality(
+            checkpoint,
+            quality_data,
+            features,
+            n_samples=quality_samples,
+            k=k,
+            steps=steps,
+            fast_steps=fast_steps,
+            threads=threads,
+        )
+        for name, metrics in quality.items():
+            logger.info(
+                "quality %-9s %s", name, ", ".join(f"{m} {v:.3f}" for m, v in metrics.items())
+            )
     report = result.to_json()
     if as_json:
         typer.echo(json.dumps(report))

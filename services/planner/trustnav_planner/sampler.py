@@ -207,6 +207,8 @@ class GuidedSampler:
             with warnings.catch_warnings():
                 # The shape branches it warns about are fixed per cache key by construction.
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                # Deprecated in favour of torch.compile, which took ~150 s to warm up here.
+                warnings.simplefilter("ignore", DeprecationWarning)
                 traced = torch.jit.trace(wrapper, (x, t, v0, goal, *kv), check_trace=False)
             logger.info(
                 "traced the denoiser for batch %s in %.1f s",

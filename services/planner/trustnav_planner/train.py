@@ -603,7 +603,7 @@ def train(
                         "step": done,
                         "train": last_train,
                         "val": last_val if last_val is not None else float("nan"),
-                        **{k: float(v) for k, v in losses.items() if k != "total"},
+                        **{k: float(v.detach()) for k, v in losses.items() if k != "total"},
                     }
                 )
                 logger.info("step %d train %.4f val %s", done, last_train, last_val)
