@@ -121,9 +121,9 @@ class Gateway:
         # Raw subscriber: a trajectory that fails to decode (NaN waypoints, garbage) is itself a
         # plan to refuse with its reason, which the node's decode-and-drop path would hide.
         self._trajectory_sub = node.session.declare_subscriber(
-            self.trajectory_key.expr, lambda sample: self._plans.append(sample.payload.to_bytes())
+            self.trajectory_key.expr, self._on_trajectory_sample
         )
-        node.subscribe(self.command_key, self._on_command_topic)
+        node.subscribe(self.command_key, self.execute)
         node.queryable(self.command_key, self.execute)
         node.stats.note("mavlink", settings.mavlink)
 
@@ -152,10 +152,16 @@ class Gateway:
         if event == "lost":
             self.node.stats.error("vehicle link lost")
 
-    # -- commands (subscriber / queryable threads) -----------------------------------------
+    # -- plans (zenoh callback thread) -----------------------------------------------------
 
-    def _on_command_topic(self, command: VehicleCommand) -> None:
-        self.execute(command)
+    def _on_trajectory_sample(self, sample) -> None:
+        # zenoh's callback thread: hand over the bytes, nothing else. A newer plan supersedes
+        # what the control loop has not taken yet.
+        if len(self._plans) == self._plans.maxlen:
+            self.node.stats.dropped(self.trajectory_key.expr)
+        self._plans.append(sample.payload.to_bytes())
+
+    # -- commands (subscriber / queryable threads) -----------------------------------------
 
     def execute(self, command: VehicleCommand) -> CommandResult:
         """Carry out one command; the result is returned and published on vehicle/command_result."""
