@@ -87,19 +87,24 @@ def _state(stamp_ns: int, pose: Pose) -> VehicleState:
     )
 
 
+def _fake_env(router_endpoint: str, **extra: str) -> dict[str, str]:
+    return {
+        "PYTHONPATH": os.pathsep.join([str(FAKE_SDK), os.environ.get("PYTHONPATH", "")]),
+        "TRUSTNAV_BUS_CONNECT": f'["{router_endpoint}"]',
+        "TRUSTNAV_BUS_NAMESPACES": f'["{NS}"]',
+        **extra,
+    }
+
+
 def test_service_publishes_posed_frames_only_with_a_fresh_pose(router_endpoint, bus_settings):
     pytest.importorskip("trustnav.cli")
     mount = CameraMount(offset_m=(0.1, 0.0, 0.05), rpy_deg=(0.0, 10.0, 0.0))
-    process = _service(
-        {
-            "PYTHONPATH": os.pathsep.join([str(FAKE_SDK), os.environ.get("PYTHONPATH", "")]),
-            "TRUSTNAV_BUS_CONNECT": f'["{router_endpoint}"]',
-            "TRUSTNAV_BUS_NAMESPACES": f'["{NS}"]',
-            "TRUSTNAV_REALSENSE_MOUNT__OFFSET_M": "[0.1, 0.0, 0.05]",
-            "TRUSTNAV_REALSENSE_MOUNT__RPY_DEG": "[0, 10, 0]",
-        },
-        *("--width", "64", "--height", "48", "--fps", "15"),
+    env = _fake_env(
+        router_endpoint,
+        TRUSTNAV_REALSENSE_MOUNT__OFFSET_M="[0.1, 0.0, 0.05]",
+        TRUSTNAV_REALSENSE_MOUNT__RPY_DEG="[0, 10, 0]",
     )
+    process = _service(env, *("--width", "64", "--height", "48", "--fps", "15"))
     body = Pose(position=(2.0, -1.0, 1.5), orientation=(math.cos(0.4), 0.0, 0.0, math.sin(0.4)))
     try:
         with Node("camera-test", bus_settings("camera-test")) as node:
@@ -141,3 +146,17 @@ def test_service_publishes_posed_frames_only_with_a_fresh_pose(router_endpoint, 
     )
     assert abs(frame.stamp_ns - time.time_ns()) < 30e9, "stamp is not epoch ns"
     assert "Traceback" not in stderr, stderr
+
+
+def test_service_exits_when_the_camera_stops_delivering(router_endpoint) -> None:
+    pytest.importorskip("trustnav.cli")
+    env = _fake_env(
+        router_endpoint,
+        FAKE_RS_FRAMES="3",
+        TRUSTNAV_REALSENSE_FRAME_TIMEOUT_S="0.2",
+        TRUSTNAV_REALSENSE_MAX_READ_FAILURES="3",
+    )
+    process = _service(env, *("--width", "32", "--height", "24", "--fps", "30"))
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 1, stderr
+    assert "3 reads failed in a row" in stderr and "Frame didn't arrive" in stderr

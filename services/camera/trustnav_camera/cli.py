@@ -76,7 +76,7 @@ def realsense_service(
 
     clock = FrameClock()
     max_age_ns = round(settings.max_pose_age_s * 1e9)
-    frame_id = 0
+    frame_id = failures = 0
     try:
         with Node("realsense_camera", settings.bus) as node:
             for name, value in camera.description.items():
@@ -89,7 +89,12 @@ def realsense_service(
                     pair = camera.read(settings.frame_timeout_s)
                 except RuntimeError as error:
                     node.report_error("camera", str(error))
+                    failures += 1
+                    if failures >= settings.max_read_failures:
+                        log.error("%d reads failed in a row (%s): giving up", failures, error)
+                        raise typer.Exit(1) from None
                     continue
+                failures = 0
                 state = states.get(timeout=0.0) or state
                 if state is None:
                     node.stats.count("frames_without_pose")

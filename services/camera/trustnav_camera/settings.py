@@ -51,6 +51,12 @@ class RealSenseSettings(ServiceSettings):
     frame_timeout_s: float = Field(
         default=2.0, gt=0, le=30, description="[s] wait for a frameset before reporting an error"
     )
+    max_read_failures: int = Field(
+        default=5,
+        ge=1,
+        description="consecutive failed reads (unplugged, stalled) after which the service exits "
+        "with status 1, so its supervisor restarts it and the device is opened afresh",
+    )
 
     @field_validator("fps")
     @classmethod

@@ -7,6 +7,7 @@ stream reports inverse_brown_conrady distortion (as D455s do); the depth stream 
 """
 
 import enum  # lower-case class names below are pyrealsense2's own
+import os
 import time
 from types import SimpleNamespace
 
@@ -150,6 +151,9 @@ class pipeline:
         return SimpleNamespace(get_device=_Device)
 
     def wait_for_frames(self, timeout_ms=5000):
+        if self._number >= int(os.environ.get("FAKE_RS_FRAMES", "-1")) >= 0:
+            time.sleep(timeout_ms / 1000)
+            raise RuntimeError(f"Frame didn't arrive within {timeout_ms}")
         self._next += 1.0 / self._fps
         time.sleep(max(0.0, self._next - time.monotonic()))
         height, width = self._size
