@@ -111,3 +111,15 @@ def test_world_grid_recentres_and_keeps_the_overlap(room, integrate):
     integrate(core, room, (9.0, 9.0, 1.5), 0.1, eye=far_eye)
     assert not np.array_equal(origin, core.map.origin_index)
     assert hard_log_odds(core, PILLAR_SURFACE)[0] > 0
+
+
+def test_a_move_beyond_the_world_grid_starts_afresh(room, integrate):
+    config = MappingConfig(world_extent_m=(8.0, 8.0, 4.0))
+    core, fresh = MappingCore(config), MappingCore(config)
+    integrate(core, room, (6.3, 4.3, 1.5), 0.0, eye=(1.0, 4.3, 1.5))
+    far = {"target": (9.5, 1.0, 1.5), "eye": (9.5, 9.5, 1.5)}  # more than the grid away
+    esdf = integrate(core, room, far["target"], 0.1, eye=far["eye"])
+    integrate(fresh, room, far["target"], 0.1, eye=far["eye"])
+    np.testing.assert_array_equal(core.map.origin_index, fresh.map.origin_index)
+    np.testing.assert_array_equal(core.map.hard, fresh.map.hard)  # nothing old wrapped in
+    assert esdf.observed.any()

@@ -77,11 +77,11 @@ class FusedMap:
         log.debug("recentring world grid by %s voxels", shift.tolist())
         new = np.empty_like(self.cells)
         new[:] = UNKNOWN
-        src = tuple(slice(max(s, 0), min(n, n + s)) for s, n in zip(shift, self.shape, strict=True))
-        dst = tuple(
-            slice(max(-s, 0), min(n, n - s)) for s, n in zip(shift, self.shape, strict=True)
-        )
-        new[dst] = self.cells[src]
+        if np.all(np.abs(shift) < self.shape):  # else nothing of the old window overlaps
+            pairs = list(zip(shift.tolist(), self.shape.tolist(), strict=True))
+            src = tuple(slice(max(s, 0), n + min(s, 0)) for s, n in pairs)
+            dst = tuple(slice(max(-s, 0), n - max(s, 0)) for s, n in pairs)
+            new[dst] = self.cells[src]
         self.cells = new
         self.origin_index = new_origin
 
