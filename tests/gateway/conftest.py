@@ -79,7 +79,9 @@ class Stack:
         from trustnav_bus import BusSettings, Node
         from trustnav_bus.router import router_config
         from trustnav_gateway.service import Gateway, GatewaySettings
-        from trustnav_sim.mavlink_vehicle import MavlinkVehicle
+
+        # A companion computer may have the gateway without the sim: these tests need both.
+        MavlinkVehicle = pytest.importorskip("trustnav_sim.mavlink_vehicle").MavlinkVehicle
 
         self.endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
         self.router = zenoh.open(router_config([self.endpoint]))

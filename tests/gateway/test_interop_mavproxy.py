@@ -21,6 +21,7 @@ MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 pytestmark = pytest.mark.skipif(
     not MAVPROXY.exists() and shutil.which("mavproxy.py") is None, reason="MAVProxy not installed"
 )
+pytest.importorskip("trustnav_sim.mavlink_vehicle")
 
 
 def trustnav(*args, env, timeout=60.0):

@@ -34,6 +34,9 @@ def test_every_gateway_module_imports_and_flies_a_cycle_without_torch_or_open3d(
         vehicle = VehicleSnapshot(np.array([0.0, 0, 1.5]), np.zeros(3), True, True, "GUIDED", True)
         assert sup.offer(plan, 10**18, vehicle)
         assert sup.step(10**18 + 10**8, vehicle).action == "track"
+        # The simulated vehicle the gateway tests fly needs neither either.
+        importlib.import_module("trustnav_sim.mavlink_vehicle")
+        importlib.import_module("trustnav_sim.cli_vehicle")
         heavy = [m for m in ("torch", "open3d") if sys.modules.get(m) is not None]
         assert not heavy, heavy
         print(sorted(names))
