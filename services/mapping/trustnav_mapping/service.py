@@ -210,7 +210,12 @@ class NamespaceMapper:
 
     def run(self) -> None:
         while self.node.running:
-            self.step(timeout_s=0.2)
+            try:
+                self.step(timeout_s=0.2)
+            except Exception as error:  # a bug must not end the mapping of this namespace
+                log.exception("%s: mapping step failed", self.namespace)
+                self.node.stats.count("step_errors")
+                self.node.stats.error(f"{self.namespace}: {type(error).__name__}: {error}")
 
 
 def to_message(esdf: LocalEsdf, source_frame_id: int) -> EsdfMap:
