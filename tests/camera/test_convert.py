@@ -9,7 +9,7 @@ from trustnav_camera.convert import (
     StreamIntrinsics,
     distort,
     rgbd_from_realsense,
-    undistortion_index,
+    undistortion,
 )
 from trustnav_camera.mount import CameraMount
 
@@ -199,7 +199,7 @@ def test_modified_brown_conrady_applies_tangential_terms_after_radial() -> None:
     assert xb[0] != pytest.approx(xm[0], abs=1e-7)
 
 
-def test_undistortion_index_is_cached_and_read_only() -> None:
+def test_undistortion_is_cached_and_read_only() -> None:
     k = StreamIntrinsics(
         width=W,
         height=H,
@@ -210,8 +210,9 @@ def test_undistortion_index_is_cached_and_read_only() -> None:
         model="brown_conrady",
         coeffs=(0.05, 0, 0, 0, 0),
     )
-    assert undistortion_index(k) is undistortion_index(k)
-    assert not undistortion_index(k).flags.writeable
+    assert undistortion(k) is undistortion(k)
+    assert not undistortion(k).source.flags.writeable
+    assert not undistortion(k).outside.flags.writeable
 
 
 @pytest.mark.parametrize(

@@ -94,10 +94,19 @@ def distort(
     return x, y
 
 
+@dataclass(frozen=True)
+class Resampling:
+    """Where each pixel of the pinhole image comes from: ``source`` (H*W,) flat indices of the
+    nearest source pixel (row-major), ``outside`` the flat indices of output pixels whose ray
+    falls outside the sensor (their source is a placeholder, they are filled as invalid)."""
+
+    source: np.ndarray
+    outside: np.ndarray
+
+
 @functools.lru_cache(maxsize=4)
-def undistortion_index(intrinsics: StreamIntrinsics) -> np.ndarray:
-    """For each output pixel of the pinhole image, the flat index of the source pixel (nearest
-    neighbour), or -1 where the ray falls outside the sensor. int64 (H, W); cached per stream.
+def undistortion(intrinsics: StreamIntrinsics) -> Resampling:
+    """The resampling that makes ``intrinsics``' distorted image pinhole, computed once per stream.
 
     Nearest neighbour, for colour and depth alike: depth is never blended across an edge (which
     would invent points in mid-air) and both images move identically, so they stay registered.
@@ -105,20 +114,22 @@ def undistortion_index(intrinsics: StreamIntrinsics) -> np.ndarray:
     k = intrinsics
     v, u = np.mgrid[0 : k.height, 0 : k.width].astype(np.float64)
     xd, yd = distort((u - k.ppx) / k.fx, (v - k.ppy) / k.fy, k.model, k.coeffs)
-    su = np.rint(xd * k.fx + k.ppx)
-    sv = np.rint(yd * k.fy + k.ppy)
+    su = np.rint(xd * k.fx + k.ppx).ravel()
+    sv = np.rint(yd * k.fy + k.ppy).ravel()
     inside = (su >= 0) & (su < k.width) & (sv >= 0) & (sv < k.height)
-    index = np.where(inside, sv * k.width + su, -1).astype(np.int64)
-    index.setflags(write=False)
-    return index
+    source = np.where(inside, sv * k.width + su, 0).astype(np.intp)
+    outside = np.flatnonzero(~inside)
+    source.setflags(write=False)
+    outside.setflags(write=False)
+    return Resampling(source, outside)
 
 
-def _remap(image: np.ndarray, index: np.ndarray, fill: int | float) -> np.ndarray:
-    """``image`` (H, W[, C]) resampled at ``index`` (H, W), ``fill`` where index is -1."""
-    flat = image.reshape(index.size, *image.shape[2:])
-    out = flat[np.maximum(index, 0).ravel()].reshape(image.shape)
-    out[index < 0] = fill
-    return out
+def _remap(image: np.ndarray, resampling: Resampling, fill: int | float) -> np.ndarray:
+    """``image`` (H, W[, C]) resampled (a new array), ``fill`` where the ray left the sensor."""
+    flat = image.reshape(resampling.source.size, *image.shape[2:])
+    out = np.take(flat, resampling.source, axis=0)
+    out[resampling.outside] = fill
+    return out.reshape(image.shape)
 
 
 def rgbd_from_realsense(
@@ -156,22 +167,20 @@ def rgbd_from_realsense(
         )
     if not (math.isfinite(depth_scale_m) and depth_scale_m > 0):
         raise ValueError(f"depth scale must be a positive number of metres, got {depth_scale_m}")
-    if color_format == "bgr8":
-        rgb = color[..., ::-1]
-    elif color_format == "rgb8":
-        rgb = color
-    else:
+    if color_format not in ("rgb8", "bgr8"):
         raise ValueError(f"color format must be 'rgb8' or 'bgr8', got {color_format!r}")
     if depth_format not in ("uint16", "float32"):
         raise ValueError(f"depth format must be 'uint16' or 'float32', got {depth_format!r}")
 
     if intrinsics.distorted:
-        index = undistortion_index(intrinsics)
-        rgb = _remap(rgb, index, 0)
-        depth = _remap(depth, index, 0)
+        resampling = undistortion(intrinsics)
+        rgb = _remap(color, resampling, 0)
+        depth = _remap(depth, resampling, 0)
     else:
-        rgb = np.array(rgb, order="C")
+        rgb = np.array(color)
         depth = np.array(depth)
+    if color_format == "bgr8":
+        rgb = np.ascontiguousarray(rgb[..., ::-1])
     if depth_format == "float32":
         metres = depth.astype(np.float32) * np.float32(depth_scale_m)
         metres[depth == 0] = np.nan
