@@ -122,3 +122,31 @@ def test_eval_cli_on_a_dataset_directory(tmp_path):
     assert out["glass_detection"]["with_reliability"] > out["glass_detection"]["depth_only"]
     empty = CliRunner().invoke(app, ["mapping", "--data", str(tmp_path / "data"), "--split", "val"])
     assert empty.exit_code == 1 and "holds no samples" in empty.output
+
+
+@pytest.mark.slow  # imports torch and transformers: ~20 s on a shared CPU
+def test_eval_cli_runs_a_reliability_checkpoint(tmp_path):
+    checkpoint = pytest.importorskip("trustnav_reliability.checkpoint")
+    from trustnav_reliability.config import StudentConfig
+    from trustnav_reliability.model import ReliabilityStudent
+
+    tiny = StudentConfig(
+        input_height=64,
+        input_width=96,
+        hidden_sizes=(8, 16, 24, 32),
+        num_attention_heads=(1, 1, 2, 2),
+        depths=(1, 1, 1, 1),
+        depth_channels=(4, 8, 8, 16),
+        decoder_hidden_size=16,
+        drop_path_rate=0.0,
+    )
+    checkpoint.save_student(tmp_path / "student", ReliabilityStudent(tiny), {"steps": 0})
+    write_dataset(tmp_path / "data", BoxWorld.room())
+    app = typer.Typer()
+    app.command("mapping")(cli.evaluate)
+    app.command("other")(cli.bench)
+    args = ["mapping", "--data", str(tmp_path / "data"), "--json"]
+    result = CliRunner().invoke(app, [*args, "--reliability-ckpt", str(tmp_path / "student")])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout.strip().splitlines()[-1])
+    assert out["reliability_input"] == str(tmp_path / "student") and out["n_frames"] == 3
