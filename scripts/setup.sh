@@ -4,8 +4,8 @@
 #   scripts/setup.sh          runtime only
 #   scripts/setup.sh --dev    plus the test and lint tools
 #
-# torch: the CPU build (torch==2.13.0) by default. A CUDA host sets TRUSTNAV_TORCH_INDEX_URL to
-# PyTorch's wheel index for its CUDA version (see README, "GPU hosts") before running this.
+# torch: torch==2.13.0 as pip resolves it (on the project's machines: the local CPU wheel). Another
+# build comes from TRUSTNAV_TORCH_INDEX_URL, PyTorch's wheel index for it (see README, "GPU hosts").
 # Re-running is cheap: packages are reinstalled only when a pyproject.toml changed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -21,7 +21,11 @@ done
 
 python=${PYTHON:-python3}
 torch_spec=${TRUSTNAV_TORCH_SPEC:-torch==2.13.0}
-debian_packages=(libusb-1.0-0)  # open3d's import needs libusb
+# open3d's import needs libusb and the GL/X client libraries (present on desktops, not on slim images)
+debian_packages=(libusb-1.0-0 libgl1 libegl1 libx11-6)
+
+# The tests validate docker/compose.yaml with `docker-compose config` (no engine needed).
+((dev)) && debian_packages+=(docker-compose)
 
 missing=()
 for pkg in "${debian_packages[@]}"; do
@@ -65,7 +69,7 @@ extras=""
 echo "setup: installing trustnav packages${extras:+ with dev tools}"
 # setuptools' editable-install warnings are noise here; the log is shown when pip fails.
 if ! "${pip[@]}" -e schemas -e services/vehicle_gateway -e services/mapping -e services/reliability \
-  -e services/planner -e sim -e ".${extras}" 2>.venv/setup-pip.log; then
+  -e services/planner -e services/camera -e sim -e ".${extras}" 2>.venv/setup-pip.log; then
   cat .venv/setup-pip.log >&2
   exit 1
 fi

@@ -1,6 +1,7 @@
 """Frame timestamps from each librealsense clock domain to epoch nanoseconds."""
 
 import pytest
+
 from trustnav_camera.clock import FrameClock
 
 EPOCH_MS = 1_765_590_000_123.456  # an epoch time in ms, as global/system time domains give it

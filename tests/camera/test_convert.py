@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+
 from trustnav_camera.convert import (
     StreamIntrinsics,
     distort,
@@ -12,7 +13,6 @@ from trustnav_camera.convert import (
     undistortion,
 )
 from trustnav_camera.mount import CameraMount
-
 from trustnav_schemas import codec
 from trustnav_schemas.geometry import Pose, quaternion_from_yaw
 from trustnav_schemas.messages import RgbdFrame

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 from pydantic import ValidationError
-from trustnav_camera.mount import CameraMount
 
+from trustnav_camera.mount import CameraMount
 from trustnav_schemas.geometry import Pose
 
 

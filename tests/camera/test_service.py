@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from testutil import wait_until
-from trustnav_camera.mount import CameraMount
-from trustnav_camera.settings import RealSenseSettings
 
 from trustnav_bus import Node, SettingsError
+from trustnav_camera.mount import CameraMount
+from trustnav_camera.settings import RealSenseSettings
 from trustnav_schemas import keys
 from trustnav_schemas.geometry import Pose
 from trustnav_schemas.messages import LinkHealth, RgbdFrame, VehicleState
