@@ -5,8 +5,8 @@ import time
 
 import numpy as np
 
-from trustnav_mapping.inputs import PoseGate, ReliabilityBuffer, depth_problem
-from trustnav_schemas.messages import ReliabilityMap
+from trustnav_mapping.inputs import FrameMatcher, PoseGate, depth_problem
+from trustnav_schemas.messages import ReliabilityMap, RgbdFrame
 
 SECOND = 1_000_000_000
 
@@ -32,19 +32,36 @@ def test_pose_gate_rejects_jumps_and_accepts_a_confirmed_relocalisation():
     assert gate.check(pose(5.2), 7 * SECOND // 30).accept
 
 
-def test_reliability_buffer_matches_by_frame_and_times_out():
-    buffer = ReliabilityBuffer(capacity=2)
-    example = ReliabilityMap.example()
-    assert buffer.wait_for("d455_front", 0, 0.01) is None and not buffer.flowing(1.0)
-    threading.Timer(0.05, buffer.add, [example]).start()
+def frame(frame_id: int) -> RgbdFrame:
+    return RgbdFrame.example().model_copy(update={"frame_id": frame_id})
+
+
+def rmap(frame_id: int) -> ReliabilityMap:
+    return ReliabilityMap.example().model_copy(update={"source_frame_id": frame_id})
+
+
+def test_matcher_pairs_a_frame_with_a_map_that_comes_later():
+    matcher = FrameMatcher()
+    assert matcher.next(wait_s=0.1, timeout_s=0.01) is None and not matcher.flowing(1.0)
+    matcher.add_frame(frame(0))
+    threading.Timer(0.05, matcher.add_map, [rmap(0)]).start()
     started = time.monotonic()
-    assert buffer.wait_for("d455_front", 0, 2.0) is example
-    assert time.monotonic() - started < 1.0 and buffer.flowing(1.0)
-    for frame_id in (1, 2, 3):
-        buffer.add(example.model_copy(update={"source_frame_id": frame_id}))
-    assert buffer.wait_for("d455_front", 1, 0.0) is None  # evicted: capacity 2
-    assert buffer.wait_for("d455_front", 3, 0.0).source_frame_id == 3
-    assert buffer.wait_for("other_camera", 2, 0.0) is None
+    pairing = matcher.next(wait_s=2.0, timeout_s=0.1)
+    assert pairing.frame.frame_id == 0 and pairing.reliability.source_frame_id == 0
+    assert time.monotonic() - started < 1.0 and matcher.flowing(1.0)
+
+
+def test_matcher_follows_the_frames_a_slow_reliability_service_maps():
+    matcher = FrameMatcher()
+    for frame_id in (1, 2, 3, 4):
+        matcher.add_frame(frame(frame_id))
+    matcher.add_map(rmap(2))  # the reliability service only kept up with frame 2
+    pairing = matcher.next(wait_s=0.05, timeout_s=0.1)
+    assert (pairing.frame.frame_id, pairing.skipped) == (2, 1)
+    late = matcher.next(wait_s=0.05, timeout_s=0.1)  # 3 and 4 get no map: the newest goes alone
+    assert (late.frame.frame_id, late.reliability, late.skipped) == (4, None, 1)
+    assert late.waited_s >= 0.05
+    assert matcher.next(wait_s=0.05, timeout_s=0.01) is None
 
 
 def test_depth_problem_names_too_few_valid_pixels():

@@ -1,5 +1,5 @@
 """Checks and matching of the mapping service's inputs, kept apart from the bus so they are tested
-without one: reliability maps matched to frames by id, a gate against jumping poses, depth sanity.
+without one: frames paired with their reliability maps, a gate against jumping poses, depth sanity.
 """
 
 from __future__ import annotations
@@ -12,46 +12,92 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trustnav_schemas.messages import ReliabilityMap
+from trustnav_schemas.messages import ReliabilityMap, RgbdFrame
 
 
-class ReliabilityBuffer:
-    """The newest reliability maps by (camera, source_frame_id), for a frame to wait on its own.
+@dataclass(frozen=True)
+class Pairing:
+    """What the mapping loop integrates next: a frame, its reliability map (None: none came in
+    time), how many older frames were passed over to get to it and how long it waited [s]."""
 
-    Filled from a subscriber thread, read from the mapping loop; holds at most ``capacity`` maps
-    (the oldest go first)."""
+    frame: RgbdFrame
+    reliability: ReliabilityMap | None
+    skipped: int
+    waited_s: float
 
-    def __init__(self, capacity: int = 32) -> None:
+
+class FrameMatcher:
+    """Recent camera frames and reliability maps, paired by (camera, frame id).
+
+    A reliability service that cannot keep up maps only some frames, so the mapping loop takes
+    the newest frame that has its map rather than the newest frame: both services then work on
+    the same frames. Filled from subscriber threads, read by the mapping loop; holds at most
+    ``frame_capacity`` frames and ``map_capacity`` maps (the oldest go first)."""
+
+    def __init__(self, frame_capacity: int = 8, map_capacity: int = 32) -> None:
+        self._frames: OrderedDict[tuple[str, int], tuple[RgbdFrame, float]] = OrderedDict()
         self._maps: OrderedDict[tuple[str, int], ReliabilityMap] = OrderedDict()
-        self._capacity = capacity
+        self._frame_capacity = frame_capacity
+        self._map_capacity = map_capacity
         self._cond = threading.Condition()
-        self.last_arrival: float | None = None
+        self.last_map_arrival: float | None = None
 
-    def add(self, reliability: ReliabilityMap) -> None:
+    def add_frame(self, frame: RgbdFrame) -> None:
         with self._cond:
-            self._maps[(reliability.camera, reliability.source_frame_id)] = reliability
-            while len(self._maps) > self._capacity:
-                self._maps.popitem(last=False)
-            self.last_arrival = time.monotonic()
+            self._frames[(frame.camera, frame.frame_id)] = (frame, time.monotonic())
+            while len(self._frames) > self._frame_capacity:
+                self._frames.popitem(last=False)
             self._cond.notify_all()
 
-    def wait_for(self, camera: str, frame_id: int, timeout_s: float) -> ReliabilityMap | None:
-        """The map of that frame, waiting up to ``timeout_s``; None if it has not come by then."""
+    def add_map(self, reliability: ReliabilityMap) -> None:
+        with self._cond:
+            self._maps[(reliability.camera, reliability.source_frame_id)] = reliability
+            while len(self._maps) > self._map_capacity:
+                self._maps.popitem(last=False)
+            self.last_map_arrival = time.monotonic()
+            self._cond.notify_all()
+
+    def flowing(self, within_s: float) -> bool:
+        """A reliability map arrived within the last ``within_s`` seconds."""
+        with self._cond:
+            return (
+                self.last_map_arrival is not None
+                and time.monotonic() - self.last_map_arrival <= within_s
+            )
+
+    def next(self, wait_s: float, timeout_s: float) -> Pairing | None:
+        """The next frame to integrate, waiting up to ``timeout_s`` for any frame.
+
+        Returns the newest pending frame whose map has come; or, once the oldest pending frame
+        has waited ``wait_s`` with no pending frame matched, the newest frame without a map.
+        Frames older than the one returned are dropped (counted in ``skipped``); None when no
+        frame came within ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
-            while (camera, frame_id) not in self._maps:
+            while not self._frames:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return None
                 self._cond.wait(remaining)
-            return self._maps.pop((camera, frame_id))
+            while True:
+                keys = list(self._frames)
+                matched = [k for k in keys if k in self._maps]
+                if matched:
+                    return self._take(keys, matched[-1], self._maps.pop(matched[-1]))
+                oldest_arrival = self._frames[keys[0]][1]
+                remaining = oldest_arrival + wait_s - time.monotonic()
+                if remaining <= 0:
+                    return self._take(keys, keys[-1], None)
+                self._cond.wait(remaining)
 
-    def flowing(self, within_s: float) -> bool:
-        """A map arrived within the last ``within_s`` seconds."""
-        with self._cond:
-            return (
-                self.last_arrival is not None and time.monotonic() - self.last_arrival <= within_s
-            )
+    def _take(
+        self, keys: list[tuple[str, int]], key: tuple[str, int], reliability: ReliabilityMap | None
+    ) -> Pairing:
+        position = keys.index(key)
+        for older in keys[:position]:
+            del self._frames[older]
+        frame, arrival = self._frames.pop(key)
+        return Pairing(frame, reliability, position, time.monotonic() - arrival)
 
 
 @dataclass(frozen=True)

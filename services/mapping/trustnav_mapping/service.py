@@ -17,7 +17,7 @@ from trustnav_bus import Node, ServiceSettings
 from trustnav_mapping.config import MappingConfig
 from trustnav_mapping.core import MappingCore
 from trustnav_mapping.esdf import LocalEsdf
-from trustnav_mapping.inputs import PoseGate, ReliabilityBuffer, depth_problem
+from trustnav_mapping.inputs import FrameMatcher, Pairing, PoseGate, depth_problem
 from trustnav_schemas import keys
 from trustnav_schemas.messages import (
     DistanceQuery,
@@ -71,12 +71,14 @@ class NamespaceMapper:
         self.core = MappingCore(settings.mapping)
         self.gate = self._new_gate()
         self._last_stamp_ns: int | None = None
-        self.reliability = ReliabilityBuffer()
+        self.matcher = FrameMatcher()
         self._state: tuple[VehicleState, float] | None = None
         self._esdf: LocalEsdf | None = None
         self._lock = threading.Lock()
-        self.frames = node.subscribe_latest(keys.CAMERA_RGBD.at(namespace))
-        node.subscribe(keys.RELIABILITY_MAP.at(namespace), self.reliability.add, queue_size=16)
+        node.subscribe(
+            keys.CAMERA_RGBD.at(namespace), self.matcher.add_frame, queue_size=4, monotonic=True
+        )
+        node.subscribe(keys.RELIABILITY_MAP.at(namespace), self.matcher.add_map, queue_size=16)
         node.subscribe(keys.VEHICLE_STATE.at(namespace), self._on_state, queue_size=4)
         self.publisher = node.publisher(keys.MAPPING_ESDF.at(namespace))
         node.queryable(keys.MAPPING_QUERY.at(namespace), self.answer)
@@ -94,14 +96,21 @@ class NamespaceMapper:
     def step(self, timeout_s: float) -> bool:
         """Take the newest frame (waiting up to timeout_s), integrate it and publish the map.
         Returns True when a map was published."""
-        frame = self.frames.get(timeout=timeout_s)
-        if frame is None:
+        # Wait for maps only while they come: without a reliability service every frame would
+        # otherwise stall for the whole wait.
+        flowing = self.matcher.flowing(self.settings.reliability_timeout_s)
+        wait_s = self.settings.reliability_wait_s if flowing else 0.0
+        pairing = self.matcher.next(wait_s, timeout_s)
+        if pairing is None:
             return False
+        frame = pairing.frame
+        self.node.stats.count("frames_skipped", pairing.skipped)
+        self.node.stats.latency("frame_wait_ms").observe(pairing.waited_s * 1e3)
         checked = self._check(frame)
         if checked is None:
             return False
         depth, T = checked
-        reliability, clear_free_space = self._match_reliability(frame, depth.shape)
+        reliability, clear_free_space = self._reliability_of(pairing, depth.shape, flowing)
         K = frame.intrinsics
         started = time.perf_counter()
         try:
@@ -154,21 +163,18 @@ class NamespaceMapper:
             self.core.reset()
         return depth, T
 
-    def _match_reliability(
-        self, frame: RgbdFrame, shape: tuple[int, int]
+    def _reliability_of(
+        self, pairing: Pairing, shape: tuple[int, int], flowing: bool
     ) -> tuple[np.ndarray | None, bool]:
-        """(reliability uint8 (H, W) or None, clear_free_space) for a frame."""
-        waited = time.perf_counter()
-        # Wait only while maps are coming: without a reliability service every frame would
-        # otherwise stall for the whole wait.
-        flowing = self.reliability.flowing(self.settings.reliability_timeout_s)
-        wait_s = self.settings.reliability_wait_s if flowing else 0.0
-        match = self.reliability.wait_for(frame.camera, frame.frame_id, wait_s)
-        self.node.stats.latency("reliability_wait_ms").observe((time.perf_counter() - waited) * 1e3)
+        """(reliability uint8 (H, W) or None, clear_free_space) for a paired frame. Without a
+        usable map the frame is depth-only; it clears free space only when no maps are flowing
+        at all, so one late map cannot let depth erase a pane of glass."""
+        match = pairing.reliability
         if match is not None and match.reliability.shape != shape:
             self._reject(
                 "reliability",
-                f"map for frame {frame.frame_id} is {match.reliability.shape}, depth is {shape}",
+                f"map for frame {pairing.frame.frame_id} is {match.reliability.shape}, "
+                f"depth is {shape}",
             )
             match = None
         if match is not None:
