@@ -38,6 +38,9 @@ class BenchResult:
     peak_rss_mb: float
     parameters: int
     quality: dict[str, dict[str, float]]
+    # CPU time of each default plan: on a machine shared with other work it estimates what the
+    # wall time would be on idle cores (with threads=1).
+    default_cpu_ms: list[float]
 
     def to_json(self) -> dict:
         """Exactly the fields of `trustnav bench planner --json`."""
@@ -136,17 +139,18 @@ def run_bench(
     )
     state, goal, esdf, rel = synthetic_scene(checkpoint)
     later = state.model_copy(update={"stamp_ns": STAMP + 100_000_000})
-    default_ms, fast_ms = [], []
+    default_ms, fast_ms, cpu_ms = [], [], []
     quality: dict[str, list[dict[str, float]]] = {"default": [], "fast": []}
     for i in range(warmup + repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         first = planner.plan(state, goal, esdf, rel, now_ns=STAMP)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         second = planner.plan(later, goal, esdf, rel, now_ns=STAMP + 100_000_000, previous=first)
         t2 = time.perf_counter()
         if i >= warmup:
             default_ms.append((t1 - t0) * 1e3)
             fast_ms.append((t2 - t1) * 1e3)
+            cpu_ms.append((c1 - c0) * 1e3)
             quality["default"].append(first.cost_terms)
             quality["fast"].append(second.cost_terms)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -158,7 +162,15 @@ def run_bench(
         for name, rows in quality.items()
     }
     return BenchResult(
-        default_ms, fast_ms, k, steps, fast_steps, peak, count_parameters(checkpoint.model), summary
+        default_ms,
+        fast_ms,
+        k,
+        steps,
+        fast_steps,
+        peak,
+        count_parameters(checkpoint.model),
+        summary,
+        cpu_ms,
     )
 
 

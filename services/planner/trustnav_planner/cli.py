@@ -178,7 +178,12 @@ def bench(
     result = run_bench(
         checkpoint, k=k, steps=steps, fast_steps=fast_steps, repeats=repeats, threads=threads
     )
-    logger.info("denoiser parameters: %d, threads: %d", result.parameters, threads)
+    logger.info(
+        "denoiser parameters: %d, threads: %d, CPU time per default plan: p50 %.1f ms",
+        result.parameters,
+        threads,
+        sorted(result.default_cpu_ms)[len(result.default_cpu_ms) // 2],
+    )
     for name, costs in result.quality.items():
         logger.info(
             "%s plans, mean chosen costs: %s",

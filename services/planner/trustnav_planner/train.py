@@ -54,10 +54,13 @@ class TrainConfig:
     warmup_steps: int = 100
     grad_clip: float = 1.0
     ema_decay: float = 0.995
-    lambda_smooth: float = 0.1  # lambda_1: squared second differences [m^2]
-    lambda_origin: float = 1.0  # lambda_2: ||p_0||^2, ego-path only
-    lambda_speed: float = 0.1  # lambda_3: ||(p_1 - p_0)/dt - v0||^2
-    lambda_safe: float = 0.5  # lambda_4: mean (1 - tau_i) over in-frame waypoints
+    # The metric terms amplify x0_hat's error (by the normaliser's half range, and 1/dt for the
+    # speed), so at lambda ~ 0.1 they were ~50x the diffusion loss and it stopped falling; these
+    # weights keep each term at or below L_diff at initialisation.
+    lambda_smooth: float = 0.01  # lambda_1: squared second differences [m^2]
+    lambda_origin: float = 0.1  # lambda_2: ||p_0||^2, ego-path only
+    lambda_speed: float = 0.002  # lambda_3: ||(p_1 - p_0)/dt - v0||^2 [m^2/s^2]
+    lambda_safe: float = 0.5  # lambda_4: mean (1 - tau_i) over in-frame waypoints, in [0, 1]
     val_every: int = 200
     checkpoint_every: int = 500
     val_batches: int = 4
@@ -274,7 +277,8 @@ def auxiliary_losses(
     """The paper's auxiliary terms on the predicted clean trajectory, each a scalar.
 
     positions (B, H, 3) ego [m] decoded from x0_hat; v0 (B, 3); weight (B,) per-sample weight
-    (abar_t: x0_hat is ill-conditioned at high noise); reliability (tau (B, H), in_frame (B, H))."""
+    (abar_t^2: x0_hat's error grows as sqrt((1 - abar_t) / abar_t), so the terms speak where the
+    clean estimate means something); reliability (tau (B, H), in_frame (B, H))."""
 
     def weighted(per_sample: torch.Tensor) -> torch.Tensor:
         return (weight * per_sample).sum() / weight.sum().clamp_min(1e-8)
@@ -419,7 +423,7 @@ def compute_losses(
     )
     losses.update(
         auxiliary_losses(
-            positions, batch["v0"], dt_s, config.representation, abar.view(b), reliability
+            positions, batch["v0"], dt_s, config.representation, abar.view(b) ** 2, reliability
         )
     )
     losses["total"] = (
