@@ -94,8 +94,9 @@ class NamespaceMapper:
         self.node.report_error(f"{self.namespace}/{what}", reason)
 
     def step(self, timeout_s: float) -> bool:
-        """Take the newest frame (waiting up to timeout_s), integrate it and publish the map.
-        Returns True when a map was published."""
+        """Integrate the next frame (the newest one the reliability service has mapped, or after
+        the bounded wait the newest one, depth only) and publish the map; waits up to timeout_s
+        for a frame. Returns True when a map was published."""
         # Wait for maps only while they come: without a reliability service every frame would
         # otherwise stall for the whole wait.
         flowing = self.matcher.flowing(self.settings.reliability_timeout_s)
