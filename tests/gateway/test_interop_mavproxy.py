@@ -7,13 +7,15 @@ import os
 import shutil
 import subprocess
 import sys
-import time
+import threading
 from pathlib import Path
 
 import pytest
 import zenoh
 
 from trustnav_bus.router import router_config
+from trustnav_schemas import codec, keys
+from trustnav_schemas.messages import VehicleState
 
 from .conftest import free_tcp_port, free_udp_port
 
@@ -44,7 +46,16 @@ def test_takeoff_square_hold_and_refusals_through_mavproxy(tmp_path):
     vehicle_port, gateway_port = free_udp_port(), free_udp_port()
     env = {**os.environ, "TRUSTNAV_BUS_CONNECT": json.dumps([endpoint])}
     processes = []
-    with zenoh.open(router_config([endpoint])), contextlib.ExitStack() as logs:
+    connected = threading.Event()
+
+    def on_state(sample):
+        if codec.decode(sample.payload.to_bytes(), VehicleState).link.connected:
+            connected.set()
+
+    with zenoh.open(router_config([endpoint])) as router, contextlib.ExitStack() as logs:
+        logs.callback(
+            router.declare_subscriber(keys.VEHICLE_STATE.at("uav1").expr, on_state).undeclare
+        )
 
         def log(name):
             return logs.enter_context(open(tmp_path / f"{name}.log", "w"))
@@ -79,7 +90,8 @@ def test_takeoff_square_hold_and_refusals_through_mavproxy(tmp_path):
                         stderr=log(name),
                     )
                 )
-            time.sleep(4.0)  # MAVProxy waits for the vehicle's heartbeat before routing
+            # MAVProxy waits for the vehicle's heartbeat before it routes anything.
+            assert connected.wait(30.0), (tmp_path / "gateway.log").read_text()[-2000:]
 
             code, out, err = trustnav("vehicle", "takeoff", "1.5", "-c", endpoint, env=env)
             assert code == 0, (out, err, (tmp_path / "gateway.log").read_text()[-2000:])
