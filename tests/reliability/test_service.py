@@ -120,7 +120,6 @@ def test_service_publishes_maps_and_survives_bad_frames(reliability_service, bus
             ),
             timeout=10,
         )
-        status = statuses[-1]
-        assert status.latencies_ms["latency_ms"].n >= 3
-        assert status.notes["model"] == m.model_id
+        assert wait_until(lambda: statuses[-1].latencies_ms["latency_ms"].n >= 3, timeout=10)
+        assert statuses[-1].notes["model"] == m.model_id
         assert reliability_service.poll() is None

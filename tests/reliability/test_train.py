@@ -124,3 +124,5 @@ def test_lr_schedule_warms_up_and_decays() -> None:
     assert lr_at(9, 100, cfg) == pytest.approx(1e-3)
     assert lr_at(100, 100, cfg) == pytest.approx(1e-5)
     assert lr_at(10, 100, cfg) > lr_at(50, 100, cfg) > lr_at(90, 100, cfg)
+    # A run shorter than ten warm-ups warms up over its first tenth.
+    assert lr_at(0, 20, cfg) == pytest.approx(5e-4) and lr_at(2, 20, cfg) == pytest.approx(1e-3)

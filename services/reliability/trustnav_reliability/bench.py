@@ -123,7 +123,8 @@ def run_bench(
     teacher_repeats: int = 3,
     threads: int | None = None,
 ) -> dict[str, Any]:
-    """The `trustnav bench reliability --json` object."""
+    """The `trustnav bench reliability --json` object. peak_rss_mb is this process's peak resident
+    memory while only the student ran (both resolutions), before the teachers are built."""
     if threads is not None:
         torch.set_num_threads(threads)
     student, model_id = _student(checkpoint)
@@ -133,6 +134,8 @@ def run_bench(
         )
         for h, w in STUDENT_SIZES
     }
+    # The student's footprint: peak RSS before the (much larger) teachers are built.
+    student_rss = peak_rss_mb()
     vlm = clipseg_ms(teacher_repeats, 1)
     feat = dinov2_ms(STUDENT_SIZES[0], teacher_repeats, 1)
     return {
@@ -140,7 +143,7 @@ def run_bench(
         "teacher_vlm_ms": round(vlm, 2),
         "teacher_feat_ms": round(feat, 2),
         "ratio_vlm": round(vlm / times["240x320"], 2),
-        "peak_rss_mb": round(peak_rss_mb(), 1),
+        "peak_rss_mb": round(student_rss, 1),
     }
 
 

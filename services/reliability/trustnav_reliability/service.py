@@ -6,6 +6,7 @@ map at the frame's resolution with F_I and F_S as float16 tokens; status comes f
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import time
 from pathlib import Path
@@ -91,6 +92,9 @@ def build_predictor(settings: ReliabilitySettings) -> ReliabilityPredictor:
     backend = settings.backend
     if backend == "auto":
         backend = "eager" if torch.cuda.is_available() else "onnx"
+        if backend == "onnx" and importlib.util.find_spec("onnxruntime") is None:
+            logger.warning("onnxruntime is not installed: running eager PyTorch on CPU (slower)")
+            backend = "eager"
     size = (
         (settings.input_height, settings.input_width)
         if settings.input_height is not None and settings.input_width is not None
