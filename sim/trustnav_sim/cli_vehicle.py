@@ -52,7 +52,9 @@ def vehicle(
     start: Annotated[
         str, typer.Option("--start", help="Start position X,Y,Z in metres, world ENU.")
     ] = "0,0,0",
-    yaw: Annotated[float, typer.Option("--yaw", help="Start heading in radians, ENU (0 = east).")] = 0.0,
+    yaw: Annotated[
+        float, typer.Option("--yaw", help="Start heading in radians, ENU (0 = east).")
+    ] = 0.0,
     system_id: Annotated[
         int, typer.Option("--system-id", min=1, max=255, help="MAVLink system id.")
     ] = 1,
