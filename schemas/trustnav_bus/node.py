@@ -421,28 +421,33 @@ class Node:
         return election
 
     def request(self, key: Key[M], message: M, *, timeout: float = 2.0) -> Message:
-        """Send ``message`` to the queryable on ``key`` and return its (validated) reply."""
+        """Send ``message`` to the queryable on ``key`` and return its (validated) reply.
+
+        A session opened a moment ago may not know the queryable's route yet, so a query that
+        reaches nobody is retried until ``timeout``; an error reply is final."""
         session = self._require_open()
         reply_type = key.topic.reply
         if reply_type is None:
             raise ValueError(f"{key.expr} is not a queryable key")
-        errors = []
-        for reply in session.get(
-            key.expr,
-            payload=codec.encode(message),
-            encoding=zenoh.Encoding(codec.ENCODING),
-            timeout=timeout,
-        ):
-            if reply.ok is not None:
-                try:
-                    return codec.decode(reply.ok.payload.to_bytes(), reply_type)
-                except codec.DecodeError as error:
-                    errors.append(f"undecodable reply: {error}")
-            else:
-                errors.append(reply.err.payload.to_string())
-        if errors:
-            raise RequestError(f"{key.expr}: {'; '.join(errors)}")
-        raise RequestError(f"{key.expr}: no queryable answered within {timeout} s")
+        payload = codec.encode(message)
+        deadline = time.monotonic() + timeout
+        while True:
+            remaining = max(0.05, deadline - time.monotonic())
+            errors = []
+            for reply in session.get(
+                key.expr, payload=payload, encoding=zenoh.Encoding(codec.ENCODING), timeout=remaining
+            ):
+                if reply.ok is not None:
+                    try:
+                        return codec.decode(reply.ok.payload.to_bytes(), reply_type)
+                    except codec.DecodeError as error:
+                        errors.append(f"undecodable reply: {error}")
+                else:
+                    errors.append(reply.err.payload.to_string())
+            if errors:
+                raise RequestError(f"{key.expr}: {'; '.join(errors)}")
+            if time.monotonic() >= deadline or self.wait(0.05):
+                raise RequestError(f"{key.expr}: no queryable answered within {timeout} s")
 
     # -- shared paths ----------------------------------------------------------------------
 
