@@ -562,7 +562,7 @@ class Renderer:
         depth_stereo = self._matcher.depth(
             grey_l, grey_r, self._match_intrinsics[0], cam.baseline_m
         )
-        rgb = np.clip(pool_columns(left, s) + 0.5, 0, 255).astype(np.uint8)
+        rgb = left if s == 1 else np.clip(pool_columns(left, s) + 0.5, 0, 255).astype(np.uint8)
         shape = (cam.height, cam.width)
         tri = tri_left.reshape(cam.height, -1)[:, ::s]
         depth_true = np.where(tri >= 0, t_left.reshape(cam.height, -1)[:, ::s], np.nan)

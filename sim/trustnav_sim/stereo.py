@@ -1,9 +1,12 @@
-"""Stereo depth the way a D455 gets it: SGBM on a rectified pair, then the camera's own
-invalidation of textureless and saturated pixels, measured on the image, never on labels.
+"""Stereo depth the way a D455 gets it: SGBM on a rectified pair, a sub-pixel refinement, then the
+camera's own invalidation of textureless and saturated pixels, measured on the image, never on
+labels.
 
-Matching runs at ``scale`` times the output's horizontal resolution (column scale*u of the
-matching image is output column u) and disparities are pooled back with a tent filter centred on
-it, which halves the far-range error of matching at the output resolution."""
+SGBM's parabola fit locks disparities towards whole pixels, a bias that dominates the far-range
+error at these resolutions; one Lucas-Kanade step on the intensities (a Gaussian window) removes
+most of it, as a D455's own sub-pixel stage does. Matching may also run at ``scale`` times the
+output's horizontal resolution (column scale*u of the matching image is output column u), with
+disparities pooled back by a tent filter centred on it: slower, and about as accurate."""
 
 import logging
 from dataclasses import dataclass
@@ -18,14 +21,19 @@ class StereoConfig:
     """SGBM and invalidation settings, in pixels of the matching images.
 
     scale: horizontal oversampling of the matching images. num_disparities: search range
-    (multiple of 16); with the default camera at scale 2 the nearest measurable depth is
-    fx*scale*baseline/num_disparities (about 0.5 m), and the left num_disparities/scale output
-    columns never have depth. texture_std: blocks whose grey-level standard deviation (0..255)
-    is below this are invalid. saturation_level: a block with any pixel at or above this grey
-    level is invalid. min_valid_weight: share of the pooling tent that must be valid."""
+    (multiple of 16; default 32 * scale); the nearest measurable depth is
+    fx*scale*baseline/num_disparities (about 0.5 m with the default camera), and the left
+    num_disparities/scale output columns never have depth. refine_iterations: Lucas-Kanade
+    sub-pixel steps after SGBM (0: none), each moving a disparity by at most half a pixel, over a
+    Gaussian window of refine_sigma pixels. texture_std: blocks whose grey-level standard
+    deviation (0..255) is below this are invalid. saturation_level: a block with any pixel at or
+    above this grey level is invalid. min_valid_weight: share of the pooling tent that must be
+    valid."""
 
-    scale: int = 2
-    num_disparities: int = 64
+    scale: int = 1
+    num_disparities: int | None = None
+    refine_iterations: int = 1
+    refine_sigma: float = 2.5
     block_size: int = 5
     texture_std: float = 3.0
     saturation_level: int = 250
@@ -37,12 +45,18 @@ class StereoConfig:
     def __post_init__(self) -> None:
         if self.scale not in (1, 2, 3, 4):
             raise ValueError(f"scale must be 1..4, got {self.scale}")
+        if self.num_disparities is None:
+            object.__setattr__(self, "num_disparities", 32 * self.scale)
         if self.num_disparities <= 0 or self.num_disparities % 16:
             raise ValueError(
                 f"num_disparities must be a positive multiple of 16, got {self.num_disparities}"
             )
         if self.block_size < 3 or self.block_size % 2 == 0:
             raise ValueError(f"block_size must be odd and >= 3, got {self.block_size}")
+        if not 0 <= self.refine_iterations <= 5:
+            raise ValueError(f"refine_iterations must be 0..5, got {self.refine_iterations}")
+        if not 0.5 <= self.refine_sigma <= 10.0:
+            raise ValueError(f"refine_sigma must be in [0.5, 10] px, got {self.refine_sigma}")
         if not 0.0 < self.min_valid_weight <= 1.0:
             raise ValueError(f"min_valid_weight must be in (0, 1], got {self.min_valid_weight}")
 
@@ -101,14 +115,38 @@ class StereoMatcher:
         bright = (left >= c.saturation_level).astype(np.uint8)
         return flat | (cv2.dilate(bright, np.ones(k, np.uint8)) > 0)
 
+    def refine(self, left: np.ndarray, right: np.ndarray, disp: np.ndarray) -> np.ndarray:
+        """Sub-pixel refinement of float32 disparities (H, W) (NaN kept): Lucas-Kanade steps
+        minimising sum_w (L(x) - R(x - d))^2 over a Gaussian window, the right image warped by
+        each pixel's own disparity."""
+        cv2, c = self._cv2, self.config
+        if c.refine_iterations == 0:
+            return disp
+        h, w = left.shape
+        lf, rf = left.astype(np.float32), right.astype(np.float32)
+        gradient = cv2.Sobel(rf, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)  # central difference
+        xs = np.broadcast_to(np.arange(w, dtype=np.float32), (h, w))
+        ys = np.ascontiguousarray(np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)))
+        valid = np.isfinite(disp)
+        d = np.where(valid, disp, 0.0).astype(np.float32)
+        window = dict(ksize=(0, 0), sigmaX=c.refine_sigma)
+        for _ in range(c.refine_iterations):
+            mx = xs - d
+            warped = cv2.remap(rf, mx, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            g = cv2.remap(gradient, mx, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            num = cv2.GaussianBlur(g * (warped - lf), **window)
+            den = cv2.GaussianBlur(g * g, **window)
+            d += np.clip(num / np.maximum(den, 1e-3), -0.5, 0.5)
+        return np.where(valid, d, np.nan).astype(np.float32)
+
     def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-        """float32 (H, W) disparity [matching pixels], NaN where invalid."""
+        """float32 (H, W) disparity [matching pixels], NaN where invalid: SGBM, refined."""
         if left.shape != right.shape or left.dtype != np.uint8 or left.ndim != 2:
             raise ValueError(
                 f"need two uint8 grey images of one shape, got {left.shape} {left.dtype} and {right.shape}"
             )
         raw = self._sgbm.compute(left, right).astype(np.float32) / 16.0
-        disp = np.where(raw > 0.0, raw, np.nan).astype(np.float32)
+        disp = self.refine(left, right, np.where(raw > 0.0, raw, np.nan).astype(np.float32))
         disp[self.image_invalid(left)] = np.nan
         disp[:, : self.config.num_disparities] = np.nan
         return disp

@@ -8,7 +8,7 @@ import pytest
 from trustnav_sim.camera import CameraModel, camera_pose, right_camera_pose
 from trustnav_sim.materials import MATERIAL_IDS, Material
 from trustnav_sim.render import Renderer
-from trustnav_sim.stereo import StereoConfig
+from trustnav_sim.stereo import StereoConfig, StereoMatcher
 
 EYE = camera_pose((0.0, 0.0, 1.5), yaw=0.0)
 
@@ -123,3 +123,33 @@ def test_stereo_config_validation():
         StereoConfig(num_disparities=50)
     with pytest.raises(ValueError, match="block_size"):
         StereoConfig(block_size=4)
+    with pytest.raises(ValueError, match="refine_iterations"):
+        StereoConfig(refine_iterations=-1)
+    assert StereoConfig(scale=2).num_disparities == 64  # 32 per unit of scale by default
+
+
+def test_subpixel_refinement_removes_pixel_locking():
+    """A textured pair shifted by fractional disparities: SGBM alone locks towards whole pixels,
+    the refinement recovers the shift."""
+    import cv2
+
+    rng = np.random.default_rng(3)
+    texture = cv2.GaussianBlur(rng.random((120, 400)).astype(np.float32), (0, 0), 1.2)
+    texture = (texture - texture.min()) / np.ptp(texture) * 200 + 20
+    left = texture[:, 40:360]
+    ys, xs = np.mgrid[0:120, 0:320].astype(np.float32)
+    errors = {}
+    for iterations in (0, 1):
+        matcher = StereoMatcher(StereoConfig(refine_iterations=iterations))
+        err = []
+        for shift in (6.25, 9.5, 12.75):
+            right = cv2.remap(texture, xs + 40 + shift, ys, cv2.INTER_CUBIC)
+            disp = matcher.disparity(
+                np.round(left).astype(np.uint8), np.round(right).astype(np.uint8)
+            )
+            inner = disp[10:-10, 60:-10]
+            assert np.isfinite(inner).mean() > 0.9
+            err.append(np.abs(inner[np.isfinite(inner)] - shift))
+        errors[iterations] = float(np.median(np.concatenate(err)))
+    assert errors[1] < 0.1  # SGBM alone: about 0.2 px
+    assert errors[1] < 0.5 * errors[0]
