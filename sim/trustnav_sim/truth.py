@@ -1,7 +1,8 @@
 """The true signed distance of a scene, in which glass and mirrors are as solid as concrete.
 
 Exact box distances (no voxel error) for metrics and the expert planner; queries are grouped by
-space so each group only measures the boxes that can be nearest."""
+space so each group only measures the boxes that can be nearest, and grids are evaluated block by
+block with each box's distance separated into its xy and z parts."""
 
 import logging
 
@@ -73,17 +74,43 @@ class TrueDistanceField:
             out[a : a + step] = sdf.min(axis=1)
         return out
 
-    def _group(self, p: np.ndarray) -> np.ndarray:
-        lo, hi = p.min(axis=0), p.max(axis=0)
+    def _near(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Indices of the boxes that can be nearest to some point of the region [lo, hi] (3,)."""
         centre = (lo + hi)[None] / 2
         radius = float(np.linalg.norm(hi - lo) / 2)
         all_boxes = np.arange(len(self._center))
         upper = min(self._room(centre)[0], self._boxes(centre, all_boxes)[0]) + radius
         gap = np.maximum(np.maximum(self._aabb_lo - hi, lo - self._aabb_hi), 0.0)
         # A box can only be nearest if its bounding-box gap is within the upper bound; boxes that
-        # overlap the group (gap 0) stay whenever the bound is negative.
-        near = np.flatnonzero(np.linalg.norm(gap, axis=1) <= max(upper, 0.0) + 1e-6)
+        # overlap the region (gap 0) stay whenever the bound is negative.
+        return np.flatnonzero(np.linalg.norm(gap, axis=1) <= max(upper, 0.0) + 1e-6)
+
+    def _group(self, p: np.ndarray) -> np.ndarray:
+        near = self._near(p.min(axis=0), p.max(axis=0))
         return np.minimum(self._room(p), self._boxes(p, near))
+
+    def _block(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Signed distance float64 (nx, ny, nz) on the grid x (nx,) by y (ny,) by z (nz,): the
+        same formulas as ``_room`` and ``_boxes``, with each box's rotated xy offsets computed
+        once per (x, y) column and its z offsets once per z."""
+        lo = np.array([x[0], y[0], z[0]])
+        hi = np.array([x[-1], y[-1], z[-1]])
+        rq = [
+            np.abs(a - c) - h
+            for a, c, h in zip((x, y, z), self._room_center, self._room_half, strict=True)
+        ]
+        out = -_separable_box(rq[0][None, :, None], rq[1][None, None, :], rq[2][None])[0]
+        near = self._near(lo, hi)
+        if len(near):
+            c, s = self._cos[near, None, None], self._sin[near, None, None]
+            ctr, h = self._center[near], self._half[near]
+            dx = x[None, :, None] - ctr[:, 0, None, None]
+            dy = y[None, None, :] - ctr[:, 1, None, None]
+            qx = np.abs(c * dx + s * dy) - h[:, 0, None, None]
+            qy = np.abs(-s * dx + c * dy) - h[:, 1, None, None]
+            qz = np.abs(z[None] - ctr[:, 2, None]) - h[:, 2, None]
+            np.minimum(out, _separable_box(qx, qy, qz).min(axis=0), out=out)
+        return out
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """points float (N, 3) world [m] -> float32 (N,) signed distance [m], negative inside."""
@@ -112,7 +139,8 @@ class TrueDistanceField:
         return np.where(norm > 1e-9, g / np.maximum(norm, 1e-9), 0.0).astype(np.float32)
 
     def grid(self, origin, resolution: float, shape) -> np.ndarray:
-        """Signed distance at voxel centres origin + [ix, iy, iz] * resolution [m].
+        """Signed distance at voxel centres origin + [ix, iy, iz] * resolution [m], exactly as
+        ``distance`` gives it at those points (blocks of about cell_m on a side).
 
         Returns float32 (nx, ny, nz), index order along world x, y, z."""
         if resolution <= 0:
@@ -121,6 +149,24 @@ class TrueDistanceField:
         if min(nx, ny, nz) <= 0:
             raise ValueError(f"shape must be three positive ints, got {tuple(shape)}")
         o = np.asarray(origin, dtype=np.float64).reshape(3)
+        if not np.isfinite(o).all():
+            raise ValueError(f"origin must be finite, got {o}")
         axes = [o[i] + np.arange(n) * resolution for i, n in enumerate((nx, ny, nz))]
-        pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        return self.distance(pts).reshape(nx, ny, nz)
+        step = max(2, round(self.cell_m / resolution))
+        out = np.empty((nx, ny, nz), dtype=np.float32)
+        for i in range(0, nx, step):
+            for j in range(0, ny, step):
+                for k in range(0, nz, step):
+                    out[i : i + step, j : j + step, k : k + step] = self._block(
+                        axes[0][i : i + step], axes[1][j : j + step], axes[2][k : k + step]
+                    )
+        return out
+
+
+def _separable_box(qx: np.ndarray, qy: np.ndarray, qz: np.ndarray) -> np.ndarray:
+    """Box SDF (k, nx, ny, nz) from face offsets qx, qy (k, nx, ny) and qz (k, nz) (|local| -
+    half size, as in ``_boxes``): length of the positive part plus the inside term."""
+    outside_xy = np.maximum(qx, 0.0) ** 2 + np.maximum(qy, 0.0) ** 2
+    outside = np.sqrt(outside_xy[..., None] + (np.maximum(qz, 0.0) ** 2)[:, None, None, :])
+    inside = np.minimum(np.maximum(np.maximum(qx, qy)[..., None], qz[:, None, None, :]), 0.0)
+    return outside + inside

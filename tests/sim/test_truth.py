@@ -76,3 +76,26 @@ def test_rejects_bad_points():
         field.distance(np.zeros((4, 2)))
     with pytest.raises(ValueError, match="finite"):
         field.distance(np.array([[np.nan, 0.0, 0.0]]))
+
+
+def test_grid_is_exactly_the_point_distance_on_a_generated_scene():
+    scene = generate_scene(3)
+    field = TrueDistanceField(scene, cell_m=0.8)
+    lo, hi = scene.bounds_array
+    origin, res = lo - 0.3, 0.23  # blocks straddle the walls and cut boxes anywhere
+    shape = tuple(int(n) for n in np.ceil((hi - lo + 0.6) / res))
+    grid = field.grid(origin, res, shape)
+    axes = [origin[i] + np.arange(n) * res for i, n in enumerate(shape)]
+    points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    np.testing.assert_allclose(grid.reshape(-1), field.distance(points), atol=1e-6)
+    assert (grid < 0).any() and (grid > 0.5).any()
+
+
+def test_grid_rejects_bad_arguments():
+    field = TrueDistanceField(one_box())
+    with pytest.raises(ValueError, match="resolution"):
+        field.grid((0.0, 0.0, 0.0), 0.0, (2, 2, 2))
+    with pytest.raises(ValueError, match="shape"):
+        field.grid((0.0, 0.0, 0.0), 0.1, (2, 0, 2))
+    with pytest.raises(ValueError, match="origin"):
+        field.grid((0.0, np.nan, 0.0), 0.1, (2, 2, 2))
