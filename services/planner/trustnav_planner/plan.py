@@ -94,6 +94,7 @@ class Planner:
             self.model, checkpoint.normalizer, checkpoint.schedule, config.sampler
         )
         torch.set_num_threads(config.threads)
+        self._grids: tuple[EsdfMap, EsdfGrid, EsdfGrid, list[str]] | None = None
         self._generator = torch.Generator()
         if config.seed is not None:
             self._generator.manual_seed(config.seed)
@@ -213,21 +214,25 @@ class Planner:
         age = (now_ns - esdf.stamp_ns) * 1e-9
         if age > cfg.stale_esdf_s:
             warnings.append(f"ESDF is {age:.2f} s old (> {cfg.stale_esdf_s} s)")
-        layers = {}
-        for name in ("hard", "soft"):
-            layer, n_bad = sanitize_layer(getattr(esdf, name), esdf.resolution_m)
-            if n_bad:
-                if cfg.esdf_nan == "refuse":
-                    raise PlanningError(
-                        f"ESDF {name} layer has {n_bad} non-finite voxel(s); refusing to plan"
+        # The service replans several times per map: build the torch grids once per map message.
+        if self._grids is None or self._grids[0] is not esdf:
+            layers, grid_warnings = {}, []
+            for name in ("hard", "soft"):
+                layer, n_bad = sanitize_layer(getattr(esdf, name), esdf.resolution_m)
+                if n_bad:
+                    if cfg.esdf_nan == "refuse":
+                        raise PlanningError(
+                            f"ESDF {name} layer has {n_bad} non-finite voxel(s); refusing to plan"
+                        )
+                    grid_warnings.append(
+                        f"ESDF {name} layer: {n_bad} non-finite voxel(s) treated as occupied"
                     )
-                warnings.append(
-                    f"ESDF {name} layer: {n_bad} non-finite voxel(s) treated as occupied"
+                layers[name] = EsdfGrid(
+                    layer, esdf.origin, esdf.resolution_m, esdf.truncation_m, name=f"esdf.{name}"
                 )
-            layers[name] = EsdfGrid(
-                layer, esdf.origin, esdf.resolution_m, esdf.truncation_m, name=f"esdf.{name}"
-            )
-        return CostInputs(frame=frame, hard=layers["hard"], soft=layers["soft"]), warnings
+            self._grids = (esdf, layers["hard"], layers["soft"], grid_warnings)
+        _, hard, soft, grid_warnings = self._grids
+        return CostInputs(frame=frame, hard=hard, soft=soft), warnings + grid_warnings
 
     def _tokens(
         self, reliability: ReliabilityMap | None, now_ns: int
