@@ -21,6 +21,8 @@ from trustnav_sim.stereo import StereoConfig, StereoMatcher, pool_columns
 logger = logging.getLogger(__name__)
 
 _ID = {m: np.uint8(i) for m, i in MATERIAL_IDS.items()}
+_SPECIAL = np.zeros(len(MATERIAL_IDS), bool)  # by id: materials that reflect or transmit
+_SPECIAL[[_ID[Material.GLOSSY], _ID[Material.MIRROR], _ID[Material.GLASS]]] = True
 _TEXTURE_SIZE = 512  # texels per side of the tiling noise texture (power of two)
 _REMAP_COLUMNS = 1024  # texture lookups are laid out in rows this wide (OpenCV wants < 2**15)
 _TEXEL_M = 0.012  # texel edge on the surface [m]: ~one matching pixel at 5 m
@@ -352,28 +354,33 @@ class Renderer:
         _MIN_WEIGHT are not traced and add the scene's stand-in radiance instead."""
         g = self._geometry
         n = d.shape[1]
-        out = np.zeros((3, n), np.float32)
+        out = None
         t, tri, bary = g.cast(o, d)
         primary = (t, tri)
         pix = weight = None  # primary generation: every pixel, weight 1
         left = np.full(n, budget, np.int8)
         for _ in range(_MAX_BATCHES):
             mat = g.material_of(tri)
-            rad = np.zeros((3, len(t)), np.float32)
-            opaque = np.flatnonzero((mat == _ID[Material.DIFFUSE]) | (mat == _ID[Material.GLOSSY]))
-            if len(opaque):
-                to = t[opaque]
-                p = _gather(d, opaque) * to
-                p += o if o.shape[1] == 1 else _gather(o, opaque)
-                rad[:, opaque] = self._diffuse(p, tri[opaque], _gather(bary, opaque), to)
-            rad[:, mat == _ID[Material.EMITTER]] = _EMITTER_RADIANCE[:, None]
+            # Every ray is shaded as diffuse (cheaper than picking the diffuse ones out), then the
+            # other materials overwrite theirs; a miss (tri -1) shades a point at the origin.
+            miss = tri < 0
+            p = d * np.where(miss, 0.0, t)
+            p += o
+            rad = self._diffuse(p, tri, bary, t)
+            clear = miss | (mat == _ID[Material.MIRROR]) | (mat == _ID[Material.GLASS])
+            if clear.any():
+                rad[:, clear] = 0.0
+            emitter = mat == _ID[Material.EMITTER]
+            if emitter.any():
+                rad[:, emitter] = _EMITTER_RADIANCE[:, None]
             rays = self._spawn(o, d, t, tri, mat, rad, left, weight)
             if weight is not None:
                 rad *= weight
-            if pix is None:
-                out += rad
-            else:
-                np.add.at(out.T, pix, rad.T)  # a pixel can have several rays in a generation
+            if out is None:
+                out = rad
+            else:  # a pixel can have several rays in a generation: sum them
+                flat = (np.arange(3)[:, None] * n + pix).reshape(-1)
+                out += np.bincount(flat, rad.reshape(-1), minlength=3 * n).reshape(3, n)
             if rays is None:
                 break
             o, d, parent, weight, left = rays
@@ -387,46 +394,46 @@ class Renderer:
         hits' own light. Returns origins (3, m), unit directions (3, m), the index of each
         ray's parent (m,), weights (3, m) and bounces left (m,)."""
         g = self._geometry
-        glossy = np.flatnonzero(mat == _ID[Material.GLOSSY])
-        rad[:, glossy] *= 1.0 - _GLOSSY_REFLECTANCE
-        special = np.flatnonzero(
-            (mat == _ID[Material.GLOSSY])
-            | (mat == _ID[Material.MIRROR])
-            | (mat == _ID[Material.GLASS])
-        )
+        special = np.flatnonzero(np.take(_SPECIAL, mat))
         if len(special) == 0:
             return None
         ms = mat[special]
+        is_glossy, glass = ms == _ID[Material.GLOSSY], ms == _ID[Material.GLASS]
+        glossy = special[is_glossy]
+        rad[:, glossy] *= 1.0 - _GLOSSY_REFLECTANCE
         dk = _gather(d, special)
         p = dk * t[special]
         p += o if o.shape[1] == 1 else _gather(o, special)
         nrm = np.take(g.attr[_N], tri[special], axis=1)
         facing = _dot(dk, nrm)  # < 0: the ray arrives on the outside of the face
         nrm *= np.where(facing < 0, 1.0, -1.0).astype(np.float32)  # the normal on the ray's side
-        glass = ms == _ID[Material.GLASS]
         entering = glass & (facing < 0)
-        fresnel = _GLASS_F0 + (1 - _GLASS_F0) * (1 - np.abs(facing)) ** 5
+        leaving = glass & ~entering  # only rays that start inside a pane
+        grazing = 1.0 - np.abs(facing)
+        fresnel = grazing * grazing
+        fresnel *= fresnel
+        fresnel *= grazing
+        fresnel = _GLASS_F0 + (1 - _GLASS_F0) * fresnel  # Schlick
         # Reflected share (3, k) of each special hit, and the transmitted share of glass.
         reflect = np.empty((3, len(special)), np.float32)
-        reflect[:] = np.where(ms == _ID[Material.GLOSSY], _GLOSSY_REFLECTANCE, fresnel)
+        reflect[:] = np.where(is_glossy, _GLOSSY_REFLECTANCE, fresnel)
         reflect[:, ms == _ID[Material.MIRROR]] = _MIRROR_REFLECTANCE[:, None]
-        reflect[:, glass & ~entering] = 0.0  # leaving a thin pane: straight on, no reflection
+        reflect[:, leaving] = 0.0  # leaving a thin pane: straight on, no reflection
         through = np.where(entering, 1.0 - fresnel, 0.0) * _GLASS_TRANSMISSION[:, None]
-        through[:, glass & ~entering] = 1.0
+        through[:, leaving] = 1.0
         base = np.ones((3, 1), np.float32) if weight is None else _gather(weight, special)
         bounces = left[special]
         # Entering glass spends a bounce and leaves the pane on its far side; leaving a pane
-        # (only rays that start inside one) carries on without spending one.
-        step = np.where(glass & ~entering, 0, 1).astype(np.int8)
-        can = bounces - step >= 0
+        # carries on without spending one.
+        step = (~leaving).astype(np.int8)
+        can = bounces >= step
         parts = []
+        p_through = p
         if entering.any():
             k = np.flatnonzero(entering)
-            exit_m = g.exit_distance(p[:, k], dk[:, k], tri[special[k]])
+            exit_m = g.exit_distance(_gather(p, k), _gather(dk, k), tri[special[k]])
             p_through = p.copy()
-            p_through[:, k] += dk[:, k] * np.maximum(exit_m, 0.0)
-        else:
-            p_through = p
+            p_through[:, k] += _gather(dk, k) * np.maximum(exit_m, 0.0)
         for share, origin, direction in (
             (reflect, p + nrm * _EPS, dk - 2.0 * _dot(dk, nrm) * nrm),
             (through, p_through + dk * _EPS, dk),
@@ -434,11 +441,18 @@ class Renderer:
             w = base * share
             go = can & (w.max(axis=0) >= _MIN_WEIGHT)
             rest = np.flatnonzero(~go & (share.max(axis=0) > 0))
-            rad[:, special[rest]] += share[:, rest] * g.standin
+            if len(rest):
+                rad[:, special[rest]] += _gather(share, rest) * g.standin
             k = np.flatnonzero(go)
             if len(k):
                 parts.append(
-                    (origin[:, k], direction[:, k], special[k], w[:, k], bounces[k] - step[k])
+                    (
+                        _gather(origin, k),
+                        _gather(direction, k),
+                        special[k],
+                        _gather(w, k),
+                        bounces[k] - step[k],
+                    )
                 )
         if not parts:
             return None
