@@ -390,7 +390,6 @@ class Batcher:
 
 def compute_losses(
     module: nn.Module,
-    model_config: DenoiserConfig,
     batch: dict[str, torch.Tensor | None],
     alphas_cumprod: torch.Tensor,
     num_train_timesteps: int,
@@ -534,7 +533,6 @@ def train(
                 )
                 losses = compute_losses(
                     TrainingModule(eval_model),
-                    dcfg,
                     val_batcher.batch(index.to(device)),
                     alphas,
                     config.schedule.num_train_timesteps,
@@ -577,7 +575,6 @@ def train(
             index = torch.randint(0, batcher.n, (config.batch_size,), generator=gen).to(device)
             losses = compute_losses(
                 module,
-                dcfg,
                 batcher.batch(index),
                 alphas,
                 config.schedule.num_train_timesteps,
