@@ -6,6 +6,7 @@ reflects by Schlick-Fresnel and transmits through the pane; mirrors and glossy s
 emitters overexpose and bloom. Both stereo views are rendered and matched with SGBM, so glass,
 mirror and glare failures come out of the optics rather than being painted on."""
 
+import functools
 import logging
 import math
 import zlib
@@ -25,7 +26,7 @@ _SPECIAL = np.zeros(len(MATERIAL_IDS), bool)  # by id: materials that reflect or
 _SPECIAL[[_ID[Material.GLOSSY], _ID[Material.MIRROR], _ID[Material.GLASS]]] = True
 _TEXTURE_SIZE = 512  # texels per side of the tiling noise texture (power of two)
 _REMAP_COLUMNS = 1024  # texture lookups are laid out in rows this wide (OpenCV wants < 2**15)
-_TEXEL_M = 0.012  # texel edge on the surface [m]: ~one matching pixel at 5 m
+_TEXEL_M = 0.012  # texel edge on the surface [m]: ~one pixel at 2 m (at 5 m with 2x matching)
 _DETAIL_M = 2.5  # surfaces nearer than this [m] gain a texture octave 4x finer
 _MAX_EDGE_M = 0.75  # faces are tessellated so baked light varies smoothly across them
 _EPS = 1e-3  # ray offset off a surface [m]
@@ -63,9 +64,11 @@ class Observation:
     T_world_camera: np.ndarray
 
 
+@functools.cache
 def _noise_texture(seed: int = 7) -> np.ndarray:
-    """float32 (S, S) in [0, 1]: tiling multi-octave value noise, the surface pattern of diffuse
-    materials (fine octaves give stereo something to match, coarse ones look like grime)."""
+    """float32 (S, S) in [0, 1], read-only: tiling multi-octave value noise, the surface pattern
+    of diffuse materials (fine octaves give stereo something to match, coarse ones look like
+    grime). Built once per process: every renderer shares it."""
     import cv2
 
     rng = np.random.default_rng(seed)
@@ -78,7 +81,9 @@ def _noise_texture(seed: int = 7) -> np.ndarray:
         )
         out += weight * up[_TEXTURE_SIZE : 2 * _TEXTURE_SIZE, _TEXTURE_SIZE : 2 * _TEXTURE_SIZE]
     lo, hi = np.percentile(out, [1, 99])
-    return np.clip((out - lo) / (hi - lo), 0.0, 1.0).astype(np.float32)
+    texture = np.clip((out - lo) / (hi - lo), 0.0, 1.0).astype(np.float32)
+    texture.flags.writeable = False
+    return texture
 
 
 def _palette(index: int, material: Material, is_room_face: int) -> np.ndarray:
@@ -152,6 +157,7 @@ class _Geometry:
             c, s = math.cos(yaw), math.sin(yaw)
             rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
             rng = np.random.default_rng(zlib.crc32(f"tex:{index}".encode()))
+            albedo = None if is_room else _palette(index, material, -1)
             for face in range(6):
                 a, bx, cx = _FACE_AXES[face // 2]
                 sign = 1.0 if face % 2 == 0 else -1.0
@@ -183,7 +189,7 @@ class _Geometry:
                 offset = rng.uniform(0, _TEXTURE_SIZE, 2)
                 row = np.zeros(17)
                 row[_N], row[_U], row[_V] = normal, u_axis, v_axis
-                row[_ALB] = _palette(index, material, face if is_room else -1)
+                row[_ALB] = _palette(index, material, face) if is_room else albedo
                 row[_U0] = offset[0] - center @ u_axis
                 row[_V0] = offset[1] - center @ v_axis
                 rows.append(np.repeat(row[:, None], len(face_tris), axis=1))
