@@ -49,9 +49,9 @@ class TrainConfig:
     variant: str = "full"
     steps: int = 2000
     batch_size: int = 64
-    lr: float = 3e-4
+    lr: float = 1e-3  # reached 3e-4's validation loss in half the steps on the 0.37M default
     weight_decay: float = 1e-4
-    warmup_steps: int = 100
+    warmup_steps: int = 50
     grad_clip: float = 1.0
     ema_decay: float = 0.995
     # The metric terms amplify x0_hat's error (by the normaliser's half range, and 1/dt for the
