@@ -6,7 +6,9 @@ SGBM's parabola fit locks disparities towards whole pixels, a bias that dominate
 error at these resolutions; one Lucas-Kanade step on the intensities (a Gaussian window) removes
 most of it, as a D455's own sub-pixel stage does. Matching may also run at ``scale`` times the
 output's horizontal resolution (column scale*u of the matching image is output column u), with
-disparities pooled back by a tent filter centred on it: slower, and about as accurate."""
+disparities pooled back by a tent filter centred on it: twice the rays and three times the
+matching, for about half the far-range error (the sim check's diffuse median relative error:
+about 1.5% at scale 1, 0.7% at scale 2)."""
 
 import logging
 from dataclasses import dataclass
