@@ -137,7 +137,9 @@ def check_command(
     width: int = typer.Option(320, help="Image width [px]."),
     height: int = typer.Option(240, help="Image height [px]."),
     stereo_scale: int = typer.Option(
-        2, help="Horizontal oversampling of the stereo matching images (1 = match at output size)."
+        1,
+        help="Horizontal oversampling of the stereo matching images (1 = match at output size, "
+        "the dataset's and the camera's setting).",
     ),
 ) -> None:
     """Measure stereo against truth per material on generated (and hand-written) scenes.
