@@ -47,6 +47,7 @@ def test_training_learns_and_writes_a_card(tiny_dataset, tmp_path, tiny_config) 
     saved = json.loads((out / "model_card.json").read_text())
     assert saved["model_id"] == card["model_id"]
     assert saved["data"]["train_scenes"] == ["scene000", "scene001", "scene002"]
+    assert len(saved["data"]["manifest_sha256"]) == 64
     assert saved["training"]["steps"] == 8 * 3
     assert set(saved["metrics"]["val"]) >= {"mae", "iou_tau_s", "recall", "ece"}
     model, _ = load_student(out)

@@ -114,7 +114,7 @@ class DataSplits:
 
 def open_data(directory: Path) -> DataSplits:
     """The train and val splits of a trustnav dataset directory (split by scene by the generator)."""
-    from trustnav_schemas.dataset import open_dataset
+    from trustnav_schemas.dataset import MANIFEST_FILE, file_sha256, open_dataset
 
     train = open_dataset(directory, "train")
     val = open_dataset(directory, "val")
@@ -124,6 +124,7 @@ def open_data(directory: Path) -> DataSplits:
     skipped = [{"file": s.file, "reason": s.reason} for s in train.skipped + val.skipped]
     info = {
         "directory": str(Path(directory).resolve()),
+        "manifest_sha256": file_sha256(Path(directory) / MANIFEST_FILE),
         "format_version": manifest.raw.get("format_version"),
         "code_version": manifest.raw.get("code_version"),
         "resolution": list(manifest.resolution),
@@ -213,9 +214,13 @@ def _restore_optimizer(
 
 def _compute_teacher_maps(teacher: Any, samples: Sequence[Any], what: str) -> dict[int, np.ndarray]:
     """Run an image teacher once per sample before training (its map does not depend on the
-    augmentation draw: flips are applied to the map, jitter never reaches the label)."""
+    augmentation draw: flips are applied to the map, jitter never reaches the label). Kept as
+    float16 in memory; under DDP every rank computes all maps (simple, and the VLM is opt-in)."""
     logger.info("computing %s teacher maps for %d %s samples", teacher.name, len(samples), what)
-    return {i: teacher.reliability(sample_field(s, "rgb")) for i, s in enumerate(samples)}
+    return {
+        i: teacher.reliability(sample_field(s, "rgb")).astype(np.float16)
+        for i, s in enumerate(samples)
+    }
 
 
 def _batch_to(batch: dict[str, torch.Tensor], cfg: StudentConfig, device: torch.device):
