@@ -7,11 +7,14 @@ itself (manifest, shards, reader) lives in trustnav_schemas.dataset.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import json
 import logging
 import math
 import os
 import re
+import signal
 import subprocess
 import time
 from collections import Counter
@@ -407,6 +410,9 @@ def _worker_init() -> None:
     import cv2
 
     cv2.setNumThreads(1)
+    # A worker must not outlive a generator that was killed outright (Linux: SIGTERM on its death).
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 def warm_up(_: int = 0) -> None:
