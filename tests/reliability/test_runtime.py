@@ -79,3 +79,11 @@ def test_predict_rejects_bad_frames(student) -> None:
         predictor.predict(rgb.astype(np.float32), depth)
     with pytest.raises(ValueError, match="does not match"):
         predictor.predict(rgb, depth[:10])
+
+
+def test_unwritable_onnx_cache_falls_back_to_a_temp_dir(student, tmp_path, monkeypatch) -> None:
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(blocker))
+    predictor = ReliabilityPredictor(student, "tiny", backend="onnx")
+    assert predictor.predict(*_frame(64, 96)).reliability.shape == (64, 96)

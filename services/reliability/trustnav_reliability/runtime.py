@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import logging
 import os
+import tempfile
 import time
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
@@ -75,7 +77,10 @@ def export_onnx(student: ReliabilityStudent, path: Path) -> Path:
     depth = torch.ones(1, cfg.input_height, cfg.input_width)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    with torch.no_grad():
+    # The tracer warns that shape checks become constants: intended, the graph is per size.
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
         torch.onnx.export(
             graph,
             (rgb, depth),
@@ -137,7 +142,13 @@ class ReliabilityPredictor:
             path = onnx_path or _cache_dir() / f"{model_id}_{size[0]}x{size[1]}_{variant}.onnx"
             if not path.is_file():
                 t0 = time.monotonic()
-                export_onnx(self.student, path)
+                try:
+                    export_onnx(self.student, path)
+                except OSError as error:
+                    # A read-only home (containers): export for this process only.
+                    path = Path(tempfile.mkdtemp(prefix="trustnav-reliability-")) / path.name
+                    logger.warning("cannot write the ONNX cache (%s); using %s", error, path)
+                    export_onnx(self.student, path)
                 logger.info("exported %s in %.1f s", path, time.monotonic() - t0)
             options = ort.SessionOptions()
             options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
