@@ -176,7 +176,8 @@ class AllMlpDecoder(nn.Module):
         """The same function for inference with the fuse conv and BatchNorm folded into the
         per-stage projections. Exact because bilinear upsampling commutes with per-pixel linear
         maps (its weights sum to one): fuse(cat(up(P_s f_s))) = sum_s up(W_s P_s f_s). The fuse
-        then runs at each stage's own resolution, not 4D -> D at H/4 (13x fewer MACs at 240x320)."""
+        then runs at each stage's own resolution, not 4D -> D at H/4 (about 13x fewer decoder MACs
+        at 240x320)."""
         if self.training:
             raise RuntimeError("fold the decoder in eval mode (BatchNorm uses running statistics)")
         width = self.fuse.out_channels
