@@ -228,6 +228,39 @@ def service(
         raise typer.Exit(code=2) from None
 
 
+def features(
+    data: Annotated[Path, typer.Option("--data", help="Dataset directory.")],
+    ckpt: Annotated[
+        Path | None,
+        typer.Option("--ckpt", help="Student checkpoint directory (default: the shipped one)."),
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Where <split>.npz go (default DATA/features).")
+    ] = None,
+) -> None:
+    """Export the student's planner features F_I and F_S for every sample (what
+    `trustnav train planner --features` reads)."""
+    _setup_logging()
+    from rich.progress import Progress
+
+    from trustnav_reliability.features import export_features
+
+    with Progress(transient=True) as bar:
+        task = bar.add_task("features", total=None)
+
+        def advance(split: str, done: int, total: int) -> None:
+            bar.update(task, description=f"features {split}", completed=done, total=total)
+
+        summary = export_features(data, out or data / "features", ckpt, progress=advance)
+    typer.echo(json.dumps(summary))
+
+
+reliability_app = typer.Typer(
+    help="Reliability tools beyond train/eval/bench.", no_args_is_help=True
+)
+reliability_app.command("features")(features)
+
+
 def _app() -> typer.Typer:
     """All commands under one app, for `python -m trustnav_reliability.cli` (e.g. under torchrun)."""
     app = typer.Typer(
