@@ -29,6 +29,7 @@ class FlightLog:
     statuses: dict[tuple[str, str], ServiceStatus] = field(default_factory=dict)
     goal_sent_ns: int | None = None
     reached_ns: int | None = None
+    land_sent_ns: int | None = None
     events: list[str] = field(default_factory=list)
 
 
@@ -78,7 +79,10 @@ def summarise(
     duration_s: float,
 ) -> dict:
     """The demo's summary.json for one vehicle. ``distance_fn``: (N, 3) -> true signed distance."""
-    airborne = flown_positions(log, since_ns=log.goal_sent_ns, until_ns=log.reached_ns)
+    # The flight proper: from the goal to reaching it (or to the landing command if it never did);
+    # take-off and landing touch the floor by design.
+    end_ns = log.reached_ns or log.land_sent_ns
+    airborne = flown_positions(log, since_ns=log.goal_sent_ns, until_ns=end_ns)
     clearance = distance_fn(airborne) if len(airborne) else np.array([np.inf])
     final = flown_positions(log)[-1] if log.states else np.full(3, np.nan)
     flight_s = (

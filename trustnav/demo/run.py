@@ -443,6 +443,7 @@ def _fly(node, watcher, namespaces, starts, goal, config: DemoConfig, supervisor
         if node.wait(0.1):
             raise DemoError("interrupted")
     for ns in namespaces:
+        watcher.logs[ns].land_sent_ns = time.time_ns()
         _command(node, ns, "land", command_id)
         command_id += 1
     _wait(
