@@ -260,6 +260,14 @@ def evaluate(
     k: Annotated[int, typer.Option("--k", min=1, help="Candidates per plan.")] = 16,
     steps: Annotated[int, typer.Option("--steps", min=1, help="DDIM steps per plan.")] = 10,
     threads: Annotated[int, typer.Option("--threads", min=1, help="torch intra-op threads.")] = 1,
+    max_subgoal_m: Annotated[
+        float,
+        typer.Option(
+            "--max-subgoal-m",
+            min=0.1,
+            help="Planner sub-goal clipping [m]; the default leaves the dataset's goals unclipped.",
+        ),
+    ] = 10.0,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")] = False,
 ) -> None:
     """Score ours (ego/delta; full, without reliability, without guidance), the visual-only and
@@ -280,6 +288,7 @@ def evaluate(
                 num_candidates=k,
                 steps=steps,
                 threads=threads,
+                max_subgoal_m=max_subgoal_m,
                 progress=advance,
             )
         except (EvaluationError, DatasetError, FileNotFoundError) as exc:

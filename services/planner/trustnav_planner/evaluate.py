@@ -401,9 +401,13 @@ def run_evaluation(
     num_candidates: int = 16,
     steps: int = 10,
     threads: int = 1,
+    max_subgoal_m: float = 10.0,
     progress: Callable[[int, int], None] | None = None,
 ) -> EvalResult:
-    """Plan every METHODS row on the split's samples and score them against the true geometry."""
+    """Plan every METHODS row on the split's samples and score them against the true geometry.
+
+    max_subgoal_m: the planner's sub-goal clipping; the default keeps the dataset's goals (2-6 m,
+    the range the checkpoints were trained on) unclipped, so goal distance is to the true goal."""
     import torch
 
     from trustnav_mapping.config import MappingConfig
@@ -436,6 +440,7 @@ def run_evaluation(
                 sampler=SamplerConfig(
                     num_candidates=num_candidates, steps=steps, guidance=spec.guidance
                 ),
+                max_subgoal_m=max_subgoal_m,
                 warm_start=False,
                 threads=threads,
                 seed=0,
