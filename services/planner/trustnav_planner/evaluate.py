@@ -561,8 +561,9 @@ def write_report(result: EvalResult, out_dir: Path, n_figure_scenes: int = 4) ->
 
 
 def plot_trajectories(result: EvalResult, path: Path, n_scenes: int = 4) -> None:
-    """Top-down view of the first sample of up to n_scenes scenes: boxes (glass and mirrors
-    hatched), every method's trajectory, start and goal."""
+    """Top-down view of the first sample of up to n_scenes scenes: the boxes that reach the
+    flight altitude (glass and mirrors hatched cyan), every method's trajectory, start and goal.
+    The view is the expert's path and the goal plus 2.5 m; wilder paths run off its edge."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -573,16 +574,21 @@ def plot_trajectories(result: EvalResult, path: Path, n_scenes: int = 4) -> None
     for k, scene_id in enumerate(result.scene_ids):
         first.setdefault(scene_id, k)
     picks = list(first.values())[:n_scenes]
-    fig, axes = plt.subplots(1, max(len(picks), 1), figsize=(5 * max(len(picks), 1), 5))
-    axes = np.atleast_1d(axes)
+    cols = min(len(picks), 2) or 1
+    rows = max(1, math.ceil(len(picks) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 5.5 * rows), squeeze=False)
+    axes = axes.ravel()
     colours = plt.get_cmap("tab10")
     for ax, k in zip(axes, picks, strict=False):
         scene = result.scenes[result.scene_ids[k]]
         paths = {m: result.trajectories[m][k] for m in METHODS}
         goal = result.goals[k]
-        pts = np.concatenate([*paths.values(), goal[None]])
-        lo, hi = pts[:, :2].min(0) - 1.5, pts[:, :2].max(0) + 1.5
+        view = np.concatenate([paths["expert"], goal[None]])
+        lo, hi = view[:, :2].min(0) - 2.5, view[:, :2].max(0) + 2.5
+        z_lo, z_hi = view[:, 2].min() - 0.5, view[:, 2].max() + 0.5
         for box in scene.boxes:
+            if box.center[2] + box.size[2] / 2 < z_lo or box.center[2] - box.size[2] / 2 > z_hi:
+                continue
             c, s = math.cos(box.yaw), math.sin(box.yaw)
             hx, hy = box.size[0] / 2, box.size[1] / 2
             corners = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]]) @ np.array(
@@ -593,28 +599,31 @@ def plot_trajectories(result: EvalResult, path: Path, n_scenes: int = 4) -> None
                 Polygon(
                     corners,
                     closed=True,
-                    facecolor="lightblue" if tricky else "0.75",
-                    edgecolor="tab:blue" if tricky else "0.4",
+                    facecolor="paleturquoise" if tricky else "0.8",
+                    edgecolor="darkcyan" if tricky else "0.5",
+                    lw=2.5 if tricky else 0.8,
                     hatch="//" if tricky else None,
-                    alpha=0.8,
+                    zorder=1,
                 )
             )
         for j, method in enumerate(METHODS):
             p = paths[method]
-            style = {"expert": ("k", "--", 2.0), "classical-depth": (colours(j), ":", 1.8)}.get(
-                method, (colours(j), "-", 1.4)
-            )
-            ax.plot(p[:, 0], p[:, 1], color=style[0], ls=style[1], lw=style[2], label=method)
-        start = paths["expert"][0]
-        ax.plot(*start[:2], "go", ms=8)
-        ax.plot(*goal[:2], "r*", ms=14)
+            colour, ls, lw = {
+                "expert": ("k", "--", 2.2),
+                "classical-depth": ("0.45", ":", 2.0),
+            }.get(method, (colours(j), "-", 1.4))
+            ax.plot(p[:, 0], p[:, 1], color=colour, ls=ls, lw=lw, label=method, zorder=3)
+        ax.plot(*paths["expert"][0, :2], "go", ms=8, zorder=4)
+        ax.plot(*goal[:2], "r*", ms=14, zorder=4)
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
         ax.set_aspect("equal")
-        ax.set_title(f"{result.scene_ids[k]} #{result.sample_index[k]}")
+        ax.set_title(f"{result.scene_ids[k]} sample {result.sample_index[k]} (top-down)")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
+    for ax in axes[len(picks) :]:
+        ax.axis("off")
     axes[0].legend(fontsize=7, loc="best")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
