@@ -249,3 +249,34 @@ def test_eval_cli_reports_a_missing_variant(tmp_path, eval_dataset) -> None:
     )
     assert result.exit_code == 2
     assert "trustnav train planner" in result.output
+
+
+def test_eval_refuses_tokens_of_another_student(tmp_path, eval_dataset, tiny_checkpoints) -> None:
+    import shutil
+
+    shutil.copytree(tiny_checkpoints, tmp_path / "ckpts")
+    c = PlannerCheckpoint(
+        ConditionalUnet1D(
+            DenoiserConfig(
+                horizon=HORIZON,
+                down_dims=(8, 16),
+                n_groups=4,
+                time_embed_dim=8,
+                cond_embed_dim=8,
+                attention_heads=2,
+                n_image_tokens=20,
+                image_token_dim=256,
+            )
+        ),
+        tiny_variant("ego", "full").normalizer,
+        NoiseScheduleConfig(num_train_timesteps=20),
+        {"variant": "full"},
+    )
+    shutil.rmtree(tmp_path / "ckpts" / "ego")
+    save_checkpoint(tmp_path / "ckpts" / "ego", c.model, c.normalizer, c.schedule, c.card)
+    app = typer.Typer()
+    app.command()(evaluate)
+    args = ["--data", str(eval_dataset), "--checkpoints", str(tmp_path / "ckpts"), "--json"]
+    result = CliRunner().invoke(app, [*args, "--k", "2", "--steps", "2"])
+    assert result.exit_code == 2
+    assert "--reliability-ckpt" in result.output and "(20, 256)" in result.output

@@ -374,6 +374,7 @@ class EvalResult:
     per_method: dict[str, list[dict[str, float]]]
     degraded: dict[str, int]  # plans the planner reported as degraded, per method
     classical_failures: int  # samples where classical-depth found no path (it held position)
+    skipped: int = 0  # samples whose inputs could not be built or planned (in no row)
     trajectories: dict[str, list[np.ndarray]] = field(default_factory=dict)  # world (H, 3)
     scene_ids: list[str] = field(default_factory=list)
     sample_index: list[int] = field(default_factory=list)
@@ -383,6 +384,39 @@ class EvalResult:
     def to_json(self) -> dict[str, Any]:
         """Exactly the fields of `trustnav eval planner --json`."""
         return {"rows": self.rows, "n_samples": self.n_samples}
+
+
+def check_tokens(
+    reliability: ReliabilityMap, checkpoints: dict[str, PlannerCheckpoint], student_id: str
+) -> None:
+    """The student's F_I / F_S must have the shapes each checkpoint was trained on (otherwise the
+    planner would run on neutral tokens); a checkpoint trained on another student's features is
+    reported."""
+    for name, checkpoint in checkpoints.items():
+        mc = checkpoint.model.config
+        want_i = (mc.n_image_tokens, mc.image_token_dim)
+        want_s = (mc.n_reliability_tokens, mc.reliability_token_dim)
+        got_i, got_s = reliability.image_tokens.shape, reliability.reliability_tokens.shape
+        if got_i != want_i or (mc.use_reliability and got_s != want_s):
+            raise EvaluationError(
+                f"variant '{name}' was trained on tokens F_I {want_i} / F_S {want_s}, the "
+                f"reliability student {student_id} gives {got_i} / {got_s}: pass the student whose "
+                "features trained the planners (--reliability-ckpt)"
+            )
+        features = checkpoint.card.get("features")
+        manifest = Path(features) / "features.json" if features else None
+        if manifest is not None and manifest.is_file():
+            try:
+                trained_on = json.loads(manifest.read_text()).get("model_id")
+            except (OSError, ValueError):
+                trained_on = None
+            if trained_on and trained_on != student_id:
+                logger.warning(
+                    "variant '%s' was trained on features of student %s, evaluating with %s",
+                    name,
+                    trained_on,
+                    student_id,
+                )
 
 
 def pick_indices(n_total: int, n_samples: int | None) -> list[int]:
@@ -457,7 +491,8 @@ def run_evaluation(
     failures = 0
     fields: dict[str, TrueDistanceField] = {}
     scenes: dict[str, Any] = {}
-    result = EvalResult([], len(indices), per_method, degraded, 0, trajectories, scenes=scenes)
+    result = EvalResult([], 0, per_method, degraded, 0, trajectories=trajectories, scenes=scenes)
+    checked_tokens = False
     try:
         for done, i in enumerate(indices):
             sample = dataset[i]
@@ -465,17 +500,30 @@ def run_evaluation(
                 scenes[sample.scene_id] = load_scene(dataset.scene_file(sample.scene_id))
                 fields[sample.scene_id] = TrueDistanceField(scenes[sample.scene_id])
             truth = fields[sample.scene_id]
-            inputs = sample_inputs(sample, predictor, mapping_config)
-            paths: dict[str, np.ndarray] = {}
-            for method, spec in DIFFUSION_METHODS.items():
-                esdf = {"full": inputs.esdf_full, "depth": inputs.esdf_depth, None: None}[spec.esdf]
-                plan = planners[method].plan(
-                    inputs.state, inputs.goal, esdf, inputs.reliability, now_ns=STAMP
-                )
-                if plan.degraded:
-                    degraded[method] += 1
-                    logger.debug("%s sample %d: %s", method, i, "; ".join(plan.warnings))
-                paths[method] = plan.waypoints.astype(np.float64)
+            try:
+                inputs = sample_inputs(sample, predictor, mapping_config)
+                if not checked_tokens:
+                    check_tokens(inputs.reliability, checkpoints, predictor.model_id)
+                    checked_tokens = True
+                paths: dict[str, np.ndarray] = {}
+                for method, spec in DIFFUSION_METHODS.items():
+                    esdf = {"full": inputs.esdf_full, "depth": inputs.esdf_depth, None: None}[
+                        spec.esdf
+                    ]
+                    plan = planners[method].plan(
+                        inputs.state, inputs.goal, esdf, inputs.reliability, now_ns=STAMP
+                    )
+                    if plan.degraded:
+                        degraded[method] += 1
+                        logger.debug("%s sample %d: %s", method, i, "; ".join(plan.warnings))
+                    paths[method] = plan.waypoints.astype(np.float64)
+            except EvaluationError:
+                raise
+            except ValueError as exc:
+                # A corrupt frame or a refused plan drops the sample from every row alike.
+                logger.warning("test sample %d (%s) skipped: %s", i, sample.scene_id, exc)
+                result.skipped += 1
+                continue
             paths["classical-depth"], found = classical_depth(
                 sample, inputs.esdf_depth, scenes[sample.scene_id], horizon, dt_s
             )
@@ -500,6 +548,11 @@ def run_evaluation(
                 progress(done + 1, len(indices))
     finally:
         dataset.close()
+    result.n_samples = len(result.sample_index)
+    if result.n_samples == 0:
+        raise EvaluationError(
+            f"{data_dir}: none of the {len(indices)} '{split}' samples could be planned"
+        )
     result.rows = summarize(per_method)
     result.classical_failures = failures
     return result
@@ -539,7 +592,8 @@ def write_report(result: EvalResult, out_dir: Path, n_figure_scenes: int = 4) ->
     json_path = out_dir / "planner_eval.json"
     json_path.write_text(json.dumps(result.to_json(), indent=2))
     notes = (
-        f"{result.n_samples} test samples. classical-depth found no path on "
+        f"{result.n_samples} test samples ({result.skipped} skipped: inputs unusable). "
+        f"classical-depth found no path on "
         f"{result.classical_failures} of them (it then holds its start position). Plans the "
         "planner reported as degraded: "
         + ", ".join(f"{m} {n}" for m, n in result.degraded.items())
