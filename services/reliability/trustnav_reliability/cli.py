@@ -237,6 +237,12 @@ def features(
     out: Annotated[
         Path | None, typer.Option("--out", help="Where <split>.npz go (default DATA/features).")
     ] = None,
+    threads: Annotated[
+        int | None,
+        typer.Option(
+            "--threads", min=1, help="CPU threads (1 beside another job on a small machine)."
+        ),
+    ] = None,
 ) -> None:
     """Export the student's planner features F_I and F_S for every sample (what
     `trustnav train planner --features` reads)."""
@@ -251,7 +257,9 @@ def features(
         def advance(split: str, done: int, total: int) -> None:
             bar.update(task, description=f"features {split}", completed=done, total=total)
 
-        summary = export_features(data, out or data / "features", ckpt, progress=advance)
+        summary = export_features(
+            data, out or data / "features", ckpt, progress=advance, threads=threads
+        )
     typer.echo(json.dumps(summary))
 
 

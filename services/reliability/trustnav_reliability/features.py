@@ -24,9 +24,10 @@ def export_features(
     checkpoint: Path | None = None,
     splits: tuple[str, ...] = ("train", "val", "test"),
     progress=None,
+    threads: int | None = None,
 ) -> dict:
     """Write one features file per split; returns {split: n_samples, 'model_id', 'grid'}."""
-    predictor = ReliabilityPredictor.load(checkpoint)
+    predictor = ReliabilityPredictor.load(checkpoint, threads=threads)
     out_dir.mkdir(parents=True, exist_ok=True)
     summary: dict = {"model_id": predictor.model_id, "grid": list(predictor.token_grid)}
     for split in splits:
