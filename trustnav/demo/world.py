@@ -1,8 +1,8 @@
 """The demo's world: a warehouse hall whose straight line from start to goal crosses hazards.
 
 A freestanding glass partition blocks the direct line (stereo depth looks straight through it),
-a mirror panel beside the route shows a corridor that is not there, a glossy floor strip and a
-skylight add reflections and glare, and pallets and shelves are the ordinary obstacles. Every
+a mirror panel beside the route shows a corridor that is not there, a glossy floor strip beside
+the route and a skylight add reflections and glare, and pallets and shelves are the ordinary obstacles. Every
 hazard leaves a way around within the planner's horizon, so a careful planner reaches the goal.
 """
 
@@ -49,8 +49,9 @@ def demo_scene(seed: int = 0) -> Scene:
         material="mirror",
         yaw=0.35,
     )
-    # A glossy floor strip along the route and a skylight (emitter) above it.
-    box((9.0, mid, 0.005), (5.0, 2.0, 0.01), material="glossy")
+    # A glossy floor strip beside the route (its reflections of the lamps read as unreliable) and a
+    # skylight (emitter) over the last stretch.
+    box((8.5, mid + 2.5, 0.005), (4.0, 1.2, 0.01), material="glossy")
     box((13.5, mid - 0.5, height - 0.05), (1.6, 1.2, 0.05), material="emitter")
     lights = [Light(position=(x, mid, height - 0.3), intensity=9.0) for x in (2.5, 6.5, 10.5, 14.5)]
     start = (1.6, mid - 0.2 + rng.uniform(-0.2, 0.2), FLIGHT_ALTITUDE_M)
