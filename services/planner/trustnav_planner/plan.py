@@ -44,6 +44,10 @@ class PlannerConfig:
     max_outside_share: float = 0.25  # warn when more of the plan than this lies outside the map
     threads: int = 1  # torch intra-op threads; more only hurts at these tensor sizes on shared CPUs
     seed: int | None = None  # fixed sampling noise (tests, benchmarks); None: fresh each plan
+    # Weight of the minimum-acceleration fit applied to the chosen plan before it is published
+    # (0: publish the raw sample). Sampled waypoints carry residual denoising noise that second
+    # differences amplify by 1/dt^2 into accelerations no vehicle flies; the fit keeps the shape.
+    smoothing: float = 20.0
 
     def __post_init__(self) -> None:
         if isinstance(self.sampler, dict):
@@ -58,6 +62,8 @@ class PlannerConfig:
             raise ValueError(f"max_outside_share must be in [0, 1], got {self.max_outside_share}")
         if self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
+        if not (math.isfinite(self.smoothing) and self.smoothing >= 0):
+            raise ValueError(f"smoothing must be finite and >= 0, got {self.smoothing}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -78,6 +84,29 @@ def shift_plan(
         [np.interp(t_new, t_prev, previous.waypoints[:, a]) for a in range(3)], axis=-1
     )
     return frame.to_ego(world)
+
+
+def smooth_trajectory(
+    points: np.ndarray, start: np.ndarray, v0: np.ndarray, dt_s: float, weight: float
+) -> np.ndarray:
+    """Minimum-acceleration fit of (H, 3) waypoints: argmin_p ||p - points||^2 + weight ||D2 p||^2,
+    with p_0 pinned to the vehicle's ``start`` and p_1 - p_0 drawn to v0 * dt (the plan must
+    start where and how the vehicle is). A linear solve of H unknowns per axis."""
+    h = len(points)
+    second = np.zeros((h - 2, h))
+    for i in range(h - 2):
+        second[i, i : i + 3] = (1.0, -2.0, 1.0)
+    lhs = np.eye(h) + weight * second.T @ second
+    rhs = np.asarray(points, dtype=np.float64).copy()
+    # Start velocity: a weighted row (p_1 - p_0 = v0 dt), as strong as the smoothing.
+    first = np.zeros(h)
+    first[0], first[1] = -1.0, 1.0
+    lhs += weight * np.outer(first, first)
+    rhs += weight * np.outer(first, np.asarray(v0, dtype=np.float64) * dt_s)
+    lhs[0] = 0.0
+    lhs[0, 0] = 1.0
+    rhs[0] = start
+    return np.linalg.solve(lhs, rhs)
 
 
 class Planner:
@@ -182,6 +211,16 @@ class Planner:
         warnings += self._safety_warnings(result.candidates[result.best], cost_inputs)
         candidates = frame.to_world(candidates_ego).astype(np.float32)
         waypoints = candidates[result.best]
+        if cfg.smoothing > 0:
+            waypoints = smooth_trajectory(
+                waypoints,
+                np.asarray(state.pose.position),
+                np.asarray(state.velocity),
+                self.dt_s,
+                cfg.smoothing,
+            ).astype(np.float32)
+            candidates = candidates.copy()
+            candidates[result.best] = waypoints
         velocities = np.gradient(waypoints, self.dt_s, axis=0).astype(np.float32)
         terms = result.costs.row(result.best)
         terms.update(subgoal_distance_m=float(np.linalg.norm(goal_ego)), goal_distance_m=distance)
