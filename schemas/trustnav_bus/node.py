@@ -435,7 +435,10 @@ class Node:
             remaining = max(0.05, deadline - time.monotonic())
             errors = []
             for reply in session.get(
-                key.expr, payload=payload, encoding=zenoh.Encoding(codec.ENCODING), timeout=remaining
+                key.expr,
+                payload=payload,
+                encoding=zenoh.Encoding(codec.ENCODING),
+                timeout=remaining,
             ):
                 if reply.ok is not None:
                     try:

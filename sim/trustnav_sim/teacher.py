@@ -63,7 +63,9 @@ class MaterialTeacher:
         scores = {}
         for concept, mat in CONCEPT_MATERIALS.items():
             strength = CONCEPT_STRENGTH.get(concept, 1.0)
-            scores[concept] = (material == MATERIAL_IDS[mat]).astype(np.float32) * np.float32(strength)
+            scores[concept] = (material == MATERIAL_IDS[mat]).astype(np.float32) * np.float32(
+                strength
+            )
         if saturation is None:
             # No rendered exposure: clipped pixels of the image itself are overexposed.
             saturation = (np.asarray(rgb).max(axis=2) >= self.saturated_level).astype(np.float32)
