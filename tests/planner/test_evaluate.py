@@ -127,9 +127,22 @@ def test_summary_skips_undefined_values() -> None:
 # --------------------------------------------------------------------------------------------
 
 
+def student_token_shapes() -> tuple[tuple[int, int], tuple[int, int]]:
+    """(N_I, C_I), (N_S, C_S) of the shipped reliability student's tokens."""
+    from trustnav_reliability.runtime import ReliabilityPredictor
+
+    p = ReliabilityPredictor.load(threads=1).predict(
+        np.zeros((HEIGHT, WIDTH, 3), np.uint8), np.full((HEIGHT, WIDTH), 3.0, np.float32)
+    )
+    return p.image_tokens.shape, p.reliability_tokens.shape
+
+
+TOKENS = student_token_shapes()
+
+
 def tiny_variant(representation: str, variant: str) -> PlannerCheckpoint:
-    """An untrained tiny planner whose token shapes fit the shipped reliability student (8 x 10
-    tokens of 256 channels, F_S 8 x 8 thumbnails)."""
+    """An untrained tiny planner whose token shapes fit the shipped reliability student."""
+    (n_i, c_i), (n_s, c_s) = TOKENS
     cfg = DenoiserConfig(
         horizon=HORIZON,
         down_dims=(8, 16),
@@ -137,10 +150,10 @@ def tiny_variant(representation: str, variant: str) -> PlannerCheckpoint:
         time_embed_dim=8,
         cond_embed_dim=8,
         attention_heads=2,
-        n_image_tokens=80,
-        image_token_dim=256,
-        n_reliability_tokens=80,
-        reliability_token_dim=64,
+        n_image_tokens=n_i,
+        image_token_dim=c_i,
+        n_reliability_tokens=n_s,
+        reliability_token_dim=c_s,
         use_reliability=variant == "full",
     )
     t = np.linspace(0, 1, HORIZON)[:, None]
@@ -264,8 +277,8 @@ def test_eval_refuses_tokens_of_another_student(tmp_path, eval_dataset, tiny_che
                 time_embed_dim=8,
                 cond_embed_dim=8,
                 attention_heads=2,
-                n_image_tokens=20,
-                image_token_dim=256,
+                n_image_tokens=TOKENS[0][0] + 1,
+                image_token_dim=TOKENS[0][1],
             )
         ),
         tiny_variant("ego", "full").normalizer,
@@ -279,4 +292,5 @@ def test_eval_refuses_tokens_of_another_student(tmp_path, eval_dataset, tiny_che
     args = ["--data", str(eval_dataset), "--checkpoints", str(tmp_path / "ckpts"), "--json"]
     result = CliRunner().invoke(app, [*args, "--k", "2", "--steps", "2"])
     assert result.exit_code == 2
-    assert "--reliability-ckpt" in result.output and "(20, 256)" in result.output
+    wrong = f"({TOKENS[0][0] + 1}, {TOKENS[0][1]})"
+    assert "--reliability-ckpt" in result.output and wrong in result.output
