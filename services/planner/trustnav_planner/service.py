@@ -25,7 +25,7 @@ logger = logging.getLogger(__name__)
 
 SERVICE = "planner"
 #: Where a shipped checkpoint lives inside the package.
-DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "default"
+DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "ego"
 
 
 class PlannerSettings(ServiceSettings):
