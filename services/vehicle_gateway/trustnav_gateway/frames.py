@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from trustnav_schemas.geometry import matrix_to_quaternion  # Shepperd, w >= 0; re-exported
+
 # Rotation taking NED coordinates to ENU coordinates (a swap of x/y and a flip of z). It is its own
 # inverse and its own transpose.
 R_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -79,29 +81,6 @@ def matrix_to_euler_zyx(rotation: np.ndarray) -> tuple[float, float, float]:
     roll = math.atan2(r[2, 1], r[2, 2])
     yaw = math.atan2(r[1, 0], r[0, 0])
     return roll, pitch, yaw
-
-
-def matrix_to_quaternion(rotation: np.ndarray) -> tuple[float, float, float, float]:
-    """Unit quaternion [w, x, y, z] (w >= 0) of a rotation matrix (3, 3)."""
-    r = np.asarray(rotation, dtype=np.float64)
-    trace = r[0, 0] + r[1, 1] + r[2, 2]
-    # Shepperd's method: branch on the largest diagonal term so the square root is well conditioned.
-    if trace > 0.0:
-        s = 2.0 * math.sqrt(1.0 + trace)
-        q = (0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s)
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        q = ((r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s)
-    elif r[1, 1] > r[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-        q = ((r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s)
-    else:
-        s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-        q = ((r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s)
-    norm = math.sqrt(sum(c * c for c in q))
-    sign = 1.0 if q[0] >= 0.0 else -1.0
-    w, x, y, z = (sign * c / norm for c in q)
-    return (w, x, y, z)
 
 
 def quaternion_to_matrix(quaternion_wxyz: tuple[float, float, float, float]) -> np.ndarray:
