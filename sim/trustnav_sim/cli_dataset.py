@@ -55,6 +55,14 @@ def generate(
     ] = 0,
     width: Annotated[int, typer.Option("--width", help="image width [px]", min=16)] = 320,
     height: Annotated[int, typer.Option("--height", help="image height [px]", min=16)] = 240,
+    split: Annotated[
+        str,
+        typer.Option(
+            "--split",
+            help="train,val,test shares of the scenes; '0,0,1' makes a held-out test set "
+            "(e.g. of hand-written --scene-files)",
+        ),
+    ] = "0.8,0.1,0.1",
     compress: Annotated[
         bool,
         typer.Option(
@@ -85,7 +93,12 @@ def generate(
 
     _configure_logging()
     try:
+        shares = tuple(float(v) for v in split.split(","))
+    except ValueError:
+        raise typer.BadParameter(f"--split {split!r}: expected three numbers, e.g. 0.8,0.1,0.1")
+    try:
         config = DatasetConfig(
+            split=shares,
             seed=seed,
             scenes=scenes,
             samples_per_scene=samples_per_scene,

@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from trustnav_planner.costs import EgoFrame
-from trustnav_planner.plan import Planner, PlannerConfig, PlanningError, shift_plan
+from trustnav_planner.plan import (
+    Planner,
+    PlannerConfig,
+    PlanningError,
+    choose_candidate,
+    shift_plan,
+)
 from trustnav_planner.sampler import SamplerConfig
 from trustnav_schemas.messages import Goal, Trajectory
 
@@ -63,6 +69,15 @@ def test_missing_stale_and_corrupted_inputs_are_reported(planner: Planner) -> No
 def test_plan_inside_obstacle_is_never_silent(planner: Planner) -> None:
     traj = planner.plan(_state(), GOAL, _esdf(value=-0.5), _reliability(), now_ns=NOW)
     assert traj.degraded and any("inside the vehicle radius" in w for w in traj.warnings)
+
+
+def test_the_cheapest_clear_candidate_is_chosen() -> None:
+    costs = np.array([1.0, 0.5, 2.0, 0.7])
+    assert choose_candidate(costs, None) == 1
+    # the cheapest enters an obstacle: the next cheapest that keeps the radius clear is flown
+    assert choose_candidate(costs, np.array([0.2, -0.1, 0.3, 0.05])) == 3
+    # none is clear: the cheapest, which the safety check then reports
+    assert choose_candidate(costs, np.array([-0.2, -0.1, -0.3, -0.05])) == 1
 
 
 def test_far_goal_is_clipped_to_a_subgoal(planner: Planner) -> None:

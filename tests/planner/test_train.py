@@ -86,8 +86,13 @@ def test_safe_loss_prefers_reliable_half_of_the_image() -> None:
         assert bool(taus[name][1].all())
     assert torch.allclose(taus["left"][0], torch.tensor(0.2), atol=1e-5)
     assert torch.allclose(taus["right"][0], torch.tensor(1.0), atol=1e-5)
-    _, in_frame = sample_reliability(behind, safe_map, intr, (WIDTH, HEIGHT), t_ce[None])
-    assert not bool(in_frame.any())
+    _, in_front = sample_reliability(behind, safe_map, intr, (WIDTH, HEIGHT), t_ce[None])
+    assert not bool(in_front.any())
+    # Steering out of view is not a way out of the term: outside the image the border counts.
+    far_left = torch.stack([ahead, 20.0 * ahead, torch.zeros(8)], -1)[None]
+    tau_out, in_front = sample_reliability(far_left, safe_map, intr, (WIDTH, HEIGHT), t_ce[None])
+    assert bool(in_front.all())
+    assert torch.allclose(tau_out, torch.tensor(0.2), atol=1e-5)
     w = torch.ones(1)
     safe_left = auxiliary_losses(left, torch.zeros(1, 3), 0.1, "ego", w, taus["left"])["safe"]
     safe_right = auxiliary_losses(right, torch.zeros(1, 3), 0.1, "ego", w, taus["right"])["safe"]

@@ -208,21 +208,31 @@ class Planner:
         candidates_ego = result.candidates.numpy().astype(np.float64)
         if not np.isfinite(candidates_ego).all():
             raise PlanningError("the sampler produced non-finite waypoints (corrupted checkpoint?)")
-        warnings += self._safety_warnings(result.candidates[result.best], cost_inputs)
         candidates = frame.to_world(candidates_ego).astype(np.float32)
-        waypoints = candidates[result.best]
+        clearances = self._clearances(candidates, cost_inputs)
+        chosen = choose_candidate(result.costs.total.numpy(), clearances)
+        waypoints = candidates[chosen]
         if cfg.smoothing > 0:
-            waypoints = smooth_trajectory(
+            smoothed = smooth_trajectory(
                 waypoints,
                 np.asarray(state.pose.position),
                 np.asarray(state.velocity),
                 self.dt_s,
                 cfg.smoothing,
             ).astype(np.float32)
-            candidates = candidates.copy()
-            candidates[result.best] = waypoints
+            # The fit may cut a corner the sample went around: then the raw sample is flown.
+            smoothed_clearance = self._clearances(smoothed[None], cost_inputs)
+            if (
+                smoothed_clearance is None
+                or smoothed_clearance[0] >= 0
+                or smoothed_clearance[0] >= clearances[chosen]
+            ):
+                waypoints = smoothed
+                candidates = candidates.copy()
+                candidates[chosen] = waypoints
+        warnings += self._safety_warnings(waypoints, cost_inputs)
         velocities = np.gradient(waypoints, self.dt_s, axis=0).astype(np.float32)
-        terms = result.costs.row(result.best)
+        terms = result.costs.row(chosen)
         terms.update(subgoal_distance_m=float(np.linalg.norm(goal_ego)), goal_distance_m=distance)
         return Trajectory(
             stamp_ns=state.stamp_ns,
@@ -233,7 +243,7 @@ class Planner:
             velocities=velocities,
             candidates=candidates,
             candidate_costs=result.costs.total.numpy().astype(np.float32),
-            chosen=result.best,
+            chosen=chosen,
             cost_terms=terms,
             inputs=inputs,
             latency_ms=(time.perf_counter() - start) * 1e3,
@@ -313,20 +323,41 @@ class Planner:
         rel_t = torch.from_numpy(np.asarray(rel, dtype=np.float32)) if mc.use_reliability else None
         return image_t, rel_t, warnings
 
-    def _safety_warnings(self, chosen_ego: torch.Tensor, cost_inputs: CostInputs) -> list[str]:
-        """Report (never hide) a chosen plan that enters an obstacle or leaves the known map."""
-        warnings = []
+    def _clearances(self, points_world: np.ndarray, cost_inputs: CostInputs) -> np.ndarray | None:
+        """Per trajectory (K, H, 3) world [m]: the least hard-layer distance minus the vehicle radius
+        [m] (negative: a waypoint enters an obstacle's radius); None without a hard layer."""
         if cost_inputs.hard is None:
+            return None
+        distance = cost_inputs.hard.lookup(torch.from_numpy(np.asarray(points_world, np.float32)))
+        radius = self.config.sampler.costs.radius_m
+        return distance.amin(dim=-1).numpy().astype(np.float64) - radius
+
+    def _safety_warnings(self, waypoints_world: np.ndarray, cost_inputs: CostInputs) -> list[str]:
+        """Report (never hide) a published plan that enters an obstacle or leaves the known map."""
+        warnings = []
+        clearance = self._clearances(waypoints_world[None], cost_inputs)
+        if clearance is None:
             return warnings
-        world = cost_inputs.frame.to_world(chosen_ego.to(torch.float32))
-        clearance = float(cost_inputs.hard.lookup(world).min()) - self.config.sampler.costs.radius_m
-        if clearance < 0:
+        if clearance[0] < 0:
             warnings.append(
-                f"chosen plan comes {-clearance:.2f} m inside the vehicle radius of a hard obstacle"
+                f"chosen plan comes {-clearance[0]:.2f} m inside the vehicle radius of a hard obstacle"
             )
-        outside = cost_inputs.hard.outside_fraction(world)
+        outside = cost_inputs.hard.outside_fraction(torch.from_numpy(waypoints_world))
         if outside > self.config.max_outside_share:
             warnings.append(
                 f"{outside:.0%} of the plan lies outside the mapped volume (treated as free)"
             )
         return warnings
+
+
+def choose_candidate(total_costs: np.ndarray, clearances: np.ndarray | None) -> int:
+    """The cheapest candidate that keeps the vehicle radius clear of every hard obstacle; the
+    cheapest overall (reported as degraded by the safety check) when none does. The cost alone
+    can prefer a colliding candidate: a far goal's quadratic cost outweighs a few waypoints of
+    CHOMP cost."""
+    order = np.argsort(np.asarray(total_costs), kind="stable")
+    if clearances is not None:
+        for k in order:
+            if clearances[k] >= 0:
+                return int(k)
+    return int(order[0])

@@ -60,7 +60,9 @@ class TrainConfig:
     lambda_smooth: float = 0.01  # lambda_1: squared second differences [m^2]
     lambda_origin: float = 0.1  # lambda_2: ||p_0||^2, ego-path only
     lambda_speed: float = 0.002  # lambda_3: ||(p_1 - p_0)/dt - v0||^2 [m^2/s^2]
-    lambda_safe: float = 0.5  # lambda_4: mean (1 - tau_i) over in-frame waypoints, in [0, 1]
+    # lambda_4: mean (1 - tau_i) over waypoints in front of the camera, in [0, 1]. At 0.5 it
+    # outweighed L_diff (~0.05) tenfold and pulled plans off the goal; 0.05 keeps it a nudge.
+    lambda_safe: float = 0.05
     val_every: int = 200
     checkpoint_every: int = 500
     val_batches: int = 4
@@ -243,7 +245,12 @@ def sample_reliability(
     """tau_i: reliability bilinearly sampled where each waypoint projects into the image.
 
     positions (B, H, 3) ego [m]; safe_map (B, h, w); intrinsics (B, 4) at image_size (width,
-    height); t_camera_ego (B, 4, 4). Returns tau (B, H) and the in-frame mask (B, H) (bool)."""
+    height); t_camera_ego (B, 4, 4). Returns tau (B, H) and the mask (B, H) (bool) of waypoints in
+    front of the camera. A waypoint in front of the camera but outside the image takes the
+    reliability of the nearest border pixel: with the paper's mean over in-frame waypoints only,
+    leaving the frame zeroed the term, and at lambda_4 = 0.5 the ego-path models learned to steer
+    out of view instead of to the goal (1.6-2.4 m short of it, against 0.3 m for the visual-only
+    baseline, which has no L_safe)."""
     rot, trans = t_camera_ego[:, :3, :3], t_camera_ego[:, :3, 3]
     cam = positions @ rot.transpose(1, 2) + trans[:, None, :]
     z = cam[..., 2]
@@ -252,9 +259,10 @@ def sample_reliability(
     u = fx * cam[..., 0] / safe_z + cx
     v = fy * cam[..., 1] / safe_z + cy
     width, height = image_size
-    in_frame = (
-        (z > MIN_PROJECTION_DEPTH_M) & (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
-    )
+    in_front = z > MIN_PROJECTION_DEPTH_M
+    # Far outside the image only the border value is read; clamping keeps grid_sample's grid finite.
+    u = u.clamp(-1.0, float(width))
+    v = v.clamp(-1.0, float(height))
     # Pixel centres at integer u (OpenCV); align_corners=False maps the image edges to -1 and +1, so
     # the pooled map is sampled at the same place as the full-resolution one would be.
     grid = torch.stack([(2 * u + 1) / width - 1, (2 * v + 1) / height - 1], dim=-1)[
@@ -263,7 +271,7 @@ def sample_reliability(
     tau = F.grid_sample(
         safe_map[:, None], grid, mode="bilinear", padding_mode="border", align_corners=False
     )
-    return tau[:, 0, 0], in_frame
+    return tau[:, 0, 0], in_front
 
 
 def auxiliary_losses(
@@ -278,7 +286,8 @@ def auxiliary_losses(
 
     positions (B, H, 3) ego [m] decoded from x0_hat; v0 (B, 3); weight (B,) per-sample weight
     (abar_t^2: x0_hat's error grows as sqrt((1 - abar_t) / abar_t), so the terms speak where the
-    clean estimate means something); reliability (tau (B, H), in_frame (B, H))."""
+    clean estimate means something); reliability (tau (B, H), in_front (B, H)) from
+    sample_reliability."""
 
     def weighted(per_sample: torch.Tensor) -> torch.Tensor:
         return (weight * per_sample).sum() / weight.sum().clamp_min(1e-8)
@@ -292,8 +301,8 @@ def auxiliary_losses(
     )
     losses["speed"] = weighted((((positions[:, 1] - positions[:, 0]) / dt_s - v0) ** 2).sum(-1))
     if reliability is not None:
-        tau, in_frame = reliability
-        mask = in_frame.float()
+        tau, in_front = reliability
+        mask = in_front.float()
         per_sample = ((1 - tau) * mask).sum(-1) / mask.sum(-1).clamp_min(1.0)
         losses["safe"] = weighted(per_sample)
     else:
