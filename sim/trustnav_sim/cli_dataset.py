@@ -95,7 +95,9 @@ def generate(
     try:
         shares = tuple(float(v) for v in split.split(","))
     except ValueError:
-        raise typer.BadParameter(f"--split {split!r}: expected three numbers, e.g. 0.8,0.1,0.1")
+        raise typer.BadParameter(
+            f"--split {split!r}: expected three numbers, e.g. 0.8,0.1,0.1"
+        ) from None
     try:
         config = DatasetConfig(
             split=shares,

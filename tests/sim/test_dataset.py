@@ -204,6 +204,19 @@ def _app() -> typer.Typer:
     return app
 
 
+def test_cli_split_makes_a_held_out_test_set_and_rejects_bad_shares(tmp_path):
+    out = tmp_path / "held_out"
+    args = ["dataset", "generate", "--out", str(out), "--scenes", "2", "--samples-per-scene", "1"]
+    args += ["--seed", "4", "--width", "48", "--height", "32", "--json"]
+    result = CliRunner().invoke(_app(), [*args, "--split", "0,0,1"])
+    assert result.exit_code == 0, result.output
+    per_split = json.loads(result.stdout.strip().splitlines()[-1])["per_split"]
+    assert per_split["test"]["scenes"] == 2 and per_split["train"]["scenes"] == 0
+    for bad in ("0.5,0.5", "a,b,c", "0.5,0.6,0.1"):
+        result = CliRunner().invoke(_app(), [*args, "--out", str(tmp_path / "bad"), "--split", bad])
+        assert result.exit_code != 0 and "split" in result.output.lower()
+
+
 def test_cli_generate_with_workers_then_preview(tmp_path):
     out = tmp_path / "cli"
     args = ["dataset", "generate", "--out", str(out), "--scenes", "2", "--samples-per-scene", "1"]
