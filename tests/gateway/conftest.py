@@ -1,4 +1,5 @@
-"""Shared helpers for the gateway tests: free ports and a raw MAVLink peer playing the vehicle."""
+"""Shared helpers for the gateway tests: free ports, a raw MAVLink peer playing the vehicle, small
+ESDF maps."""
 
 import os
 import select
@@ -6,6 +7,7 @@ import socket
 import threading
 import time
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -118,3 +120,40 @@ def wait_until(predicate, timeout: float = 5.0, period: float = 0.05) -> bool:
             return True
         time.sleep(period)
     return False
+
+
+#: The test maps' grid: 6 x 4 x 3 m at 0.1 m, voxel (0, 0, 0) centred at (-2, -2, 0).
+MAP_ORIGIN = (-2.0, -2.0, 0.0)
+MAP_SHAPE = (60, 40, 30)
+MAP_RESOLUTION = 0.1
+
+
+def cell(x: float, axis: int = 0) -> int:
+    """Index along ``axis`` of the test grid's voxel whose cell contains coordinate ``x`` [m]."""
+    return int(np.floor((x - MAP_ORIGIN[axis]) / MAP_RESOLUTION + 0.5))
+
+
+def esdf_map(stamp_ns: int, voxels=(), free: float = 1.0):
+    """An EsdfMap on the test grid, float16 as the mapping sends it: ``free`` [m] everywhere but
+    where ``voxels`` ((index expression, hard distance [m]), ...) say otherwise."""
+    from trustnav_schemas.messages import EsdfMap
+
+    hard = np.full(MAP_SHAPE, free, dtype=np.float16)
+    for index, value in voxels:
+        hard[index] = value
+    return EsdfMap(
+        stamp_ns=stamp_ns,
+        source_frame_id=0,
+        origin=MAP_ORIGIN,
+        resolution_m=MAP_RESOLUTION,
+        truncation_m=2.0,
+        hard=hard,
+        soft=hard.copy(),
+        observed=np.ones(MAP_SHAPE, dtype=np.uint8),
+        used_reliability=True,
+    )
+
+
+def wall_x(x0: float, x1: float | None = None):
+    """Index expression of the full-height, full-width slab of cells from x0 to x1 [m]."""
+    return (slice(cell(x0), cell(x0 if x1 is None else x1) + 1), slice(None), slice(None))

@@ -42,7 +42,17 @@ def test_every_gateway_module_imports_and_flies_a_cycle_without_torch_or_open3d(
         print(sorted(names))
     """)
     assert done.returncode == 0, done.stderr
-    for module in ("cli", "frames", "link", "protocol", "service", "setpoints", "supervisor"):
+    modules = (
+        "cli",
+        "frames",
+        "link",
+        "occupancy",
+        "protocol",
+        "service",
+        "setpoints",
+        "supervisor",
+    )
+    for module in modules:
         assert module in done.stdout
 
 

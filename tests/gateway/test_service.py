@@ -1,5 +1,6 @@
 """The gateway service end to end: router, simulated Copter and gateway in one process, a relay
-that can cut the link; commands, tracking, brake and hold, refusals, garbage and link loss."""
+that can cut the link; commands, tracking, brake and hold, refusals (geofence, NaN, a wall in the
+map), garbage and link loss."""
 
 import json
 import os
@@ -14,7 +15,7 @@ from trustnav_gateway.cli import vehicle_app
 from trustnav_gateway.service import GATEWAY_STREAM_RATES_HZ
 from trustnav_gateway.supervisor import SupervisorConfig
 from trustnav_schemas import keys
-from trustnav_schemas.messages import Trajectory, VehicleCommand
+from trustnav_schemas.messages import EsdfMap, Trajectory, VehicleCommand
 
 from .conftest import Stack, UdpRelay, free_udp_port, wait_until
 
@@ -150,6 +151,45 @@ def test_04_geofence_and_nan_plans_are_refused_with_the_reason(stack):
     assert "undecodable" in reject.reason and "NaN" in reject.reason
     state = wait_state(stack, lambda s: s.supervisor.startswith("holding: plan rejected"))
     assert np.linalg.norm(np.array(state.pose.position) - here) < 0.2  # did not move
+
+
+def test_04b_a_plan_through_an_occupied_voxel_is_refused(stack):
+    here = np.array(latest(stack).pose.position)
+    status = stack.gateway_node.status()
+    assert status.notes["occupancy"] == "off: no map" and status.state == "degraded"
+    # A wall 1 m east of the vehicle on a grid around it, as the mapping would publish it.
+    shape, resolution = (40, 40, 30), 0.1
+    origin = here - resolution * np.array([20, 20, 15])
+    hard = np.full(shape, 1.0, dtype=np.float16)
+    hard[30] = -0.1  # x = here + 1.0 m
+    stack.client.publisher(keys.MAPPING_ESDF.at(NS)).put(
+        EsdfMap(
+            stamp_ns=time.time_ns(),
+            source_frame_id=0,
+            origin=tuple(origin),
+            resolution_m=resolution,
+            truncation_m=2.0,
+            hard=hard,
+            soft=hard.copy(),
+            observed=np.ones(shape, np.uint8),
+            used_reliability=True,
+        )
+    )
+    assert wait_until(lambda: stack.gateway.supervisor.occupancy == "on", 2.0)
+    stack.events.clear()
+    through_wall = line_plan(here, (1.0, 0.0, 0.0), time.time_ns())
+    stack.client.publisher(keys.PLANNER_TRAJECTORY.at(NS)).put(through_wall)
+    assert wait_until(lambda: any(e.decision == "reject" for e in stack.events), 2.0)
+    reject = next(e for e in stack.events if e.decision == "reject")
+    assert reject.trajectory_stamp_ns == through_wall.stamp_ns
+    assert "enters an occupied voxel between waypoints 9 and 10" in reject.reason
+    state = wait_state(stack, lambda s: "enters an occupied voxel" in s.supervisor)
+    assert state.supervisor.startswith("holding: plan rejected")
+    assert np.linalg.norm(np.array(state.pose.position) - here) < 0.2  # did not move
+    assert wait_until(
+        lambda: stack.gateway_node.status().counters.get("plans_refused_occupied") == 1, 2.0
+    )
+    assert stack.gateway_node.status().notes["occupancy"] == "on"
 
 
 def test_05_garbage_on_command_key_and_link_does_not_stop_it(stack):

@@ -1,5 +1,6 @@
 """Trajectory sampling and setpoint encoding, against closed-form trajectories and hand conversions."""
 
+import itertools
 import math
 
 import numpy as np
@@ -74,3 +75,51 @@ def test_hold_setpoint_and_stopping_point():
     assert (message.x, message.y, message.z) == pytest.approx((-2.0, 1.0, -1.5))
     stop = setpoints.stopping_point(np.array([0.0, 0.0, 1.0]), np.array([2.0, 0.0, 0.0]), 4.0)
     assert np.allclose(stop, (0.5, 0.0, 1.0))  # v^2 / (2 a) = 4 / 8
+
+
+def test_flown_path_is_the_sampled_curve_from_now_at_most_the_spacing_apart():
+    # A tight curve with given velocities: the Hermite path bulges away from the waypoints' chords.
+    angle = np.linspace(0.0, 1.5 * math.pi, 13)
+    waypoints = np.stack([np.cos(angle), np.sin(angle), 1.0 + 0 * angle], 1)
+    velocities = np.stack([-np.sin(angle), np.cos(angle), 0 * angle], 1) * 2.0
+    plan = Plan.from_arrays(T0, 0.2, waypoints, velocities)
+    now = T0 + 730_000_000  # 3.65 waypoints in
+    path, u = setpoints.flown_path(plan, now, 0.05)
+    assert u[0] == pytest.approx(3.65) and u[-1] == 12 and np.all(np.diff(u) > 0)
+    assert np.allclose(path[0], sample(plan, now).position)
+    assert np.allclose(path[-1], waypoints[-1])
+    for k in (1, len(u) // 2, len(u) - 2):
+        expected = sample(plan, T0 + round(u[k] * 0.2 * 1e9)).position
+        assert np.allclose(path[k], expected, atol=1e-6)
+    assert set(range(4, 13)) <= set(u.tolist())  # every waypoint still ahead is on the path
+    # Along the curve (checked on a 20x finer sampling of each piece), no piece exceeds 0.05 m.
+    fine_u = np.concatenate(
+        [np.linspace(a, b, 21)[:-1] for a, b in itertools.pairwise(u)] + [u[-1:]]
+    )
+    fine = np.array([sample(plan, T0 + round(x * 0.2 * 1e9)).position for x in fine_u])
+    arcs = np.add.reduceat(
+        np.linalg.norm(np.diff(fine, axis=0), axis=1), np.arange(0, 20 * (len(u) - 1), 20)
+    )
+    assert arcs.max() <= 0.05
+
+
+def test_flown_path_before_the_stamp_and_past_the_end():
+    waypoints = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 2.0, 1.0]])
+    plan = Plan.from_arrays(T0, 0.5, waypoints, None)
+    path, u = setpoints.flown_path(plan, T0 - 1_000_000_000, 0.1)
+    assert u[0] == 0 and np.allclose(path[0], waypoints[0]) and np.allclose(path[-1], waypoints[-1])
+    path, u = setpoints.flown_path(plan, T0 + 5_000_000_000, 0.1)
+    assert u.tolist() == [2.0] and np.allclose(path, waypoints[-1:])
+
+
+def test_flown_path_follows_a_loop_that_the_waypoints_do_not_show():
+    # Two waypoints 0.1 m apart, velocities out and back: the flown curve bulges 0.15 m sideways.
+    plan = Plan.from_arrays(
+        T0, 0.2, np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0]]), np.array([[0, 3.0, 0], [0, -3.0, 0]])
+    )
+    path, _ = setpoints.flown_path(plan, T0, 0.05)
+    middle = sample(plan, T0 + 100_000_000).position
+    assert middle[1] == pytest.approx(0.15)
+    assert path[:, 1].max() == pytest.approx(0.15, abs=0.005)
+    steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    assert steps.max() <= 0.05 and len(path) >= 8

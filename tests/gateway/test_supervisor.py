@@ -1,10 +1,14 @@
-"""Every supervisor rule on the pure core: accept, stale -> brake, reject with reasons, link, idle."""
+"""Every supervisor rule on the pure core: accept, stale -> brake, reject with reasons, link, idle,
+plans through occupied voxels."""
 
 import numpy as np
 import pytest
 
+from trustnav_gateway.occupancy import OccupancyGrid, first_occupied
 from trustnav_gateway.setpoints import Plan
 from trustnav_gateway.supervisor import Supervisor, SupervisorConfig, VehicleSnapshot, check_plan
+
+from .conftest import cell, esdf_map, wall_x
 
 S = 1_000_000_000  # ns per s
 T0 = 1_000 * S
@@ -179,3 +183,162 @@ def test_a_stale_position_estimate_brakes_once_and_holds():
     assert first.status == "holding: position estimate older than 0.5 s"
     assert np.allclose(first.hold_position, second.hold_position)
     assert [d for d, _ in decisions(sup)] == ["brake"]
+
+
+# -- the occupied-voxel rule --------------------------------------------------------------------
+
+
+def fast_line(stamp_ns=T0, start=(0.0, 0.0, 1.5), speed=2.5, n=9, dt=0.1):
+    """Waypoints 0.25 m apart along +x: 2.5 voxels of the test grid between two waypoints."""
+    return line(stamp_ns=stamp_ns, start=start, speed=speed, n=n, dt=dt)
+
+
+def test_a_plan_through_a_wall_is_refused_with_where_and_the_vehicle_holds():
+    sup = Supervisor()
+    sup.offer_map(esdf_map(T0, [(wall_x(1.0), -0.1)]), T0, flying())
+    assert not sup.offer(line(), T0, flying())
+    (decision, reason), *_ = decisions(sup)
+    assert decision == "reject"
+    # The first occupied sample is just inside the wall's cell (x >= 0.95), before waypoint 10.
+    assert "enters an occupied voxel between waypoints 9 and 10 (0.96, 0.00, 1.50)" in reason
+    assert "hard distance -0.10 m <= clearance 0.00 m" in reason
+    assert "no previous plan: holding" in reason
+    held = sup.step(T0, flying())
+    assert held.action == "hold" and "enters an occupied voxel" in held.status
+    assert np.allclose(held.hold_position, (0.0, 0.0, 1.5))
+    assert sup.counters["plans_refused_occupied"] == 1 and sup.counters["plans_rejected"] == 1
+    # The same plan with the wall behind the goal flies.
+    sup.offer_map(esdf_map(T0, [(wall_x(2.5), -0.1)]), T0, flying())
+    assert sup.offer(line(), T0, flying())
+    assert decisions(sup)[-1] == ("accept", "within limits; clear of the map")
+
+
+def test_a_thin_wall_between_two_waypoints_is_caught():
+    plan = fast_line()
+    esdf = esdf_map(T0, [(wall_x(0.6), 0.0)])  # one voxel thick, reading 0 like a mapped shell
+    # Neither waypoint next to it (0.5, 0.75) lies in the wall: only the path between them does.
+    assert first_occupied(OccupancyGrid.from_map(esdf), plan.waypoints) is None
+    sup = Supervisor()
+    sup.offer_map(esdf, T0, flying())
+    assert not sup.offer(plan, T0, flying())
+    reason = decisions(sup)[0][1]
+    assert "between waypoints 2 and 3" in reason and "hard distance 0.00 m" in reason
+
+
+def test_a_plan_leaving_an_obstacle_the_vehicle_sits_in_is_accepted_but_not_one_going_deeper():
+    # Occupied up to x = 0.15 (a virtual obstacle beside glass, say); the vehicle is at x = 0.
+    esdf = esdf_map(T0, [(wall_x(-1.5, 0.1), -0.1)])
+    sup = Supervisor()
+    sup.offer_map(esdf, T0, flying())
+    assert sup.offer(line(), T0, flying())  # out along +x: inside for the first 0.15 m only
+    assert sup.step(T0, flying()).action == "track"
+    decisions(sup)
+    into = line(stamp_ns=T0 + S // 10, speed=-1.0)
+    assert not sup.offer(into, T0 + S // 10, flying())
+    (decision, reason), *_ = decisions(sup)
+    assert decision == "reject" and "still flying the previous plan" in reason
+    assert "between waypoints 2 and 3 (-0.21, 0.00, 1.50)" in reason  # past the 0.2 m radius
+    assert sup.step(T0 + S // 10, flying(position=(0.1, 0.0, 1.5))).action == "track"
+    # Without the escape radius the way out is refused too.
+    strict = Supervisor(SupervisorConfig(escape_radius_m=0.0))
+    strict.offer_map(esdf, T0, flying())
+    assert not strict.offer(line(), T0, flying())
+    assert "enters an occupied voxel at waypoint 0 (0.00, 0.00, 1.50)" in decisions(strict)[0][1]
+
+
+def test_a_refused_plan_does_not_keep_a_stale_previous_plan():
+    sup = Supervisor()
+    sup.offer_map(esdf_map(T0, [(wall_x(1.0), -0.1)]), T0, flying())
+    assert sup.offer(line(start=(-0.6, 0.0, 1.5), speed=0.5), T0, flying(position=(-0.6, 0, 1.5)))
+    late = T0 + 6 * S // 10
+    assert not sup.offer(line(stamp_ns=late, start=(-0.3, 0.0, 1.5)), late, flying((-0.3, 0, 1.5)))
+    assert "the previous plan is stale: holding" in decisions(sup)[-1][1]
+    assert sup.plan is None and sup.step(late, flying((-0.3, 0, 1.5))).action == "hold"
+
+
+def test_a_stale_or_missing_map_does_not_refuse_and_is_reported_once():
+    sup = Supervisor()
+    assert sup.occupancy == "off: no map"
+    assert sup.offer(line(), T0, flying())
+    assert decisions(sup)[0][1] == "within limits; occupancy not checked (off: no map)"
+    sup.offer_map(esdf_map(T0 - 5 * S // 2, [(wall_x(1.0), -0.1)]), T0, flying())  # 2.5 s old
+    assert sup.occupancy == "off: map older than 2.0 s"
+    for k in range(5):
+        assert sup.step(T0 + k * S // 20, flying()).action == "track"
+    assert sup.offer(line(stamp_ns=T0 + S // 4), T0 + S // 4, flying())
+    assert "occupancy not checked (off: map older than 2.0 s)" in decisions(sup)[-1][1]
+    assert sup.counters["occupancy_check_off"] == 2  # no map, then the old map: once each
+    # A fresh map turns the check on, and the flown plan stops at once.
+    sup.offer_map(esdf_map(T0 + S // 4, [(wall_x(1.0), -0.1)]), T0 + S // 4, flying())
+    assert sup.occupancy == "on" and sup.plan is None
+    # ... and it goes off again once the map is older than max_map_age_s.
+    sup.step(T0 + S // 4 + 21 * S // 10, flying())
+    assert sup.occupancy == "off: map older than 2.0 s"
+    assert sup.counters["occupancy_check_off"] == 3
+
+
+def test_nan_voxels_refuse_a_plan():
+    sup = Supervisor()
+    sup.offer_map(esdf_map(T0, [((cell(1.0), cell(0.0, 1), cell(1.5, 2)), np.nan)]), T0, flying())
+    assert not sup.offer(line(), T0, flying())
+    reason = decisions(sup)[0][1]
+    assert "(1.00, 0.00, 1.50)" in reason or "(0.96, 0.00, 1.50)" in reason
+    assert "non-finite voxel (nan) counts as occupied" in reason
+
+
+def test_a_new_map_rechecks_the_flown_plan_from_now_on():
+    sup = Supervisor()
+    sup.offer_map(esdf_map(T0), T0, flying())
+    assert sup.offer(line(), T0, flying())
+    assert sup.step(T0, flying()).action == "track"
+    decisions(sup)
+    # An obstacle behind the vehicle (in the part already flown) does not stop the plan.
+    half = T0 + S // 2
+    there = flying(position=(0.5, 0.0, 1.5), velocity=(1.0, 0.0, 0.0))
+    sup.offer_map(esdf_map(half, [(wall_x(0.2), -0.1)]), half, there)
+    assert sup.step(half, there).action == "track" and decisions(sup) == []
+    # One that appears ahead does: brake, then hold at the stopping point (clear of the wall).
+    sup.offer_map(esdf_map(half, [(wall_x(1.6), -0.1)]), half, there)
+    (decision, reason), *_ = decisions(sup)
+    assert decision == "brake" and reason.startswith("new map: the plan being flown enters")
+    assert "between waypoints 15 and 16" in reason
+    held = sup.step(half, there)
+    assert held.action == "hold" and np.allclose(held.hold_position, (0.7, 0.0, 1.5))
+    assert sup.counters["plans_stopped_occupied"] == 1
+
+
+def test_the_hold_does_not_aim_past_an_occupied_voxel():
+    sup = Supervisor()
+    sup.offer_map(esdf_map(T0, [(wall_x(0.5), -0.1)]), T0, flying())
+    moving = flying(velocity=(2.0, 0.0, 0.0))  # stops 0.8 m ahead at 2.5 m/s^2: past the wall
+    held = sup.step(T0, moving)
+    assert held.action == "hold" and np.allclose(held.hold_position, (0.0, 0.0, 1.5))
+    assert "the stopping point is past an occupied voxel: holding here" in held.status
+    free = Supervisor()
+    free.offer_map(esdf_map(T0), T0, flying())
+    assert np.allclose(free.step(T0, moving).hold_position, (0.8, 0.0, 1.5))
+
+
+def test_require_map_refuses_without_a_map_and_brakes_when_it_goes_stale():
+    sup = Supervisor(SupervisorConfig(require_map=True))
+    assert not sup.offer(line(), T0, flying())
+    assert "occupancy check off: no map and require_map is set" in decisions(sup)[0][1]
+    sup.offer_map(esdf_map(T0), T0, flying())
+    assert sup.offer(line(stamp_ns=T0 + S // 10), T0 + S // 10, flying())
+    assert sup.step(T0 + S // 10, flying()).action == "track"
+    decisions(sup)
+    # The map stops coming: 2 s later the plan must not fly on.
+    sup.offer(line(stamp_ns=T0 + 2 * S), T0 + 2 * S, flying())
+    assert sup.step(T0 + 2 * S + S // 10, flying()).action == "hold"
+    assert ("brake", "occupancy check off: map older than 2.0 s and require_map is set") in (
+        decisions(sup)
+    )
+
+
+def test_occupancy_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="occupancy_clearance_m"):
+        SupervisorConfig(occupancy_clearance_m=-0.1)
+    with pytest.raises(ValueError, match="max_map_age_s"):
+        SupervisorConfig(max_map_age_s=0.0)
+    with pytest.raises(ValueError, match="escape_radius_m"):
+        SupervisorConfig(escape_radius_m=float("nan"))

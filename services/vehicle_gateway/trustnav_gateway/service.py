@@ -1,7 +1,8 @@
 """The vehicle gateway service: MAVLink link + supervisor + bus, in one control loop.
 
-Reads vehicle/command (topic and queryable) and planner/trajectory; publishes vehicle/state,
-vehicle/safety and vehicle/command_result. The supervisor runs only on the control loop's thread.
+Reads vehicle/command (topic and queryable), planner/trajectory and mapping/esdf (latest only, for
+the occupied-voxel check); publishes vehicle/state, vehicle/safety and vehicle/command_result. The
+supervisor runs only on the control loop's thread.
 """
 
 from __future__ import annotations
@@ -115,6 +116,9 @@ class Gateway:
 
         self.trajectory_key = keys.PLANNER_TRAJECTORY.at(self.namespace)
         self.command_key = keys.VEHICLE_COMMAND.at(self.namespace)
+        # Latest only: the control loop takes the newest map each cycle (decode errors and stale
+        # stamps are counted by the bus); the supervisor checks plans against it.
+        self.maps = node.subscribe_latest(keys.MAPPING_ESDF.at(self.namespace))
         self.state_out = node.publisher(keys.VEHICLE_STATE.at(self.namespace))
         self.safety_out = node.publisher(keys.VEHICLE_SAFETY.at(self.namespace))
         self.result_out = node.publisher(keys.VEHICLE_COMMAND_RESULT.at(self.namespace))
@@ -303,6 +307,12 @@ class Gateway:
         while not self._requests.empty():
             self._requests.get()(now_ns)
         vehicle = self._snapshot()
+        esdf = self.maps.get(timeout=0)
+        if esdf is not None:
+            try:
+                self.supervisor.offer_map(esdf, now_ns, vehicle)
+            except ValueError as error:  # decoded but unusable (the contract should prevent it)
+                self.node.report_error(keys.MAPPING_ESDF.stream, str(error))
         self._take_plans(now_ns, vehicle)
         decision = self.supervisor.step(now_ns, vehicle)
         boot_ms = self.link.time_boot_ms()
@@ -337,6 +347,9 @@ class Gateway:
         for name, value in vars(self.link.counters).items():
             stats.count(f"mavlink_{name}", value - stats.counter(f"mavlink_{name}"))
         stats.note("supervisor", self.status)
+        # No map (or an old one): plans fly unchecked against obstacles, which is a degradation.
+        stats.note("occupancy", self.supervisor.occupancy)
+        stats.set_state(None if self.supervisor.occupancy == "on" else "degraded")
         stats.note("mode", self.tracker.mode)
         stats.note("link", "up" if self.link.monitor.connected else "down")
 

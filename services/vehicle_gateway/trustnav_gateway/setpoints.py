@@ -97,14 +97,10 @@ def sample(plan: Plan, now_ns: int) -> Sample:
     s = (t - i * h) / h
     p0, p1 = plan.waypoints[i], plan.waypoints[i + 1]
     m0, m1 = plan.velocities[i] * h, plan.velocities[i + 1] * h
-    # Hermite basis and its first two derivatives with respect to s.
-    s2, s3 = s * s, s * s * s
-    position = (
-        (2 * s3 - 3 * s2 + 1) * p0
-        + (s3 - 2 * s2 + s) * m0
-        + (-2 * s3 + 3 * s2) * p1
-        + (s3 - s2) * m1
-    )
+    w0, w1, w2, w3 = _hermite_weights(s)
+    position = w0 * p0 + w1 * m0 + w2 * p1 + w3 * m1
+    # First two derivatives of the Hermite basis with respect to s.
+    s2 = s * s
     d1 = (
         (6 * s2 - 6 * s) * p0
         + (3 * s2 - 4 * s + 1) * m0
@@ -117,6 +113,51 @@ def sample(plan: Plan, now_ns: int) -> Sample:
     speed_xy = math.hypot(velocity[0], velocity[1])
     yaw = math.atan2(velocity[1], velocity[0]) if speed_xy >= YAW_MIN_SPEED_MPS else None
     return Sample(position, velocity, acceleration, yaw, finished=False)
+
+
+def _hermite_weights(s):
+    """Cubic Hermite basis at s in [0, 1] (float or array): weights of p0, m0, p1, m1."""
+    s2, s3 = s * s, s * s * s
+    return 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+
+
+def flown_path(plan: Plan, from_ns: int, spacing_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The positions sample() will command from ``from_ns`` to the plan's end, densely.
+
+    Returns points [m] (N, 3) world ENU, consecutive ones at most ``spacing_m`` apart along the
+    curve, starting with the plan at ``from_ns`` and ending with its last waypoint, and where each
+    lies in the plan as a fractional waypoint index u (N,): waypoint i is u = i, 2.5 is halfway (in
+    time) from waypoint 2 to 3. Before the stamp the path starts at waypoint 0.
+
+    Segment i is cut into n pieces with n >= max|dP/ds| / spacing_m, where for the Hermite curve
+    |dP/ds| <= 1.5 |p1 - p0| + |m0| + |m1| (6s(1-s) <= 1.5, and both tangent weights are <= 1 in
+    size on [0, 1]), so no piece is longer than ``spacing_m`` however the curve bends.
+    """
+    if not (math.isfinite(spacing_m) and spacing_m > 0):
+        raise ValueError(f"spacing_m must be finite and > 0, got {spacing_m}")
+    if len(plan.waypoints) < 2:
+        raise ValueError(f"a path needs at least 2 waypoints, got {len(plan.waypoints)}")
+    points, h = plan.waypoints, plan.dt_s
+    last = len(points) - 1
+    u0 = min(max((from_ns - plan.stamp_ns) * 1e-9 / h, 0.0), float(last))
+    segments = np.arange(min(int(u0), last - 1), last)
+    tangents = np.linalg.norm(plan.velocities, axis=1) * h
+    bound = (
+        1.5 * np.linalg.norm(points[segments + 1] - points[segments], axis=1)
+        + tangents[segments]
+        + tangents[segments + 1]
+    )
+    pieces = np.maximum(1, np.ceil(bound / spacing_m)).astype(np.int64)
+    starts = np.repeat(np.cumsum(pieces) - pieces, pieces)
+    step = np.arange(int(pieces.sum())) - starts
+    u = np.repeat(segments, pieces) + step / np.repeat(pieces, pieces)
+    u = np.concatenate([[u0], u[u > u0], [float(last)] if u0 < last else []])
+    i = np.minimum(u.astype(np.int64), last - 1)
+    s = (u - i)[:, None]
+    w0, w1, w2, w3 = _hermite_weights(s)
+    velocities = plan.velocities * h
+    path = w0 * points[i] + w1 * velocities[i] + w2 * points[i + 1] + w3 * velocities[i + 1]
+    return path, u
 
 
 def stopping_point(

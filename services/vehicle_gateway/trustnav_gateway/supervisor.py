@@ -1,7 +1,7 @@
 """The safety supervisor: decides, every setpoint cycle, whether a plan is flown or the vehicle holds.
 
-Pure (plans, vehicle snapshots and times in; decisions and SafetyEvents out), so every rule is
-tested without a link or a bus. The rules are written down in the package README.
+Pure (plans, maps, vehicle snapshots and times in; decisions and SafetyEvents out), so every rule
+is tested without a link or a bus. The rules are written down in the package README.
 """
 
 from __future__ import annotations
@@ -14,8 +14,9 @@ from typing import Literal
 
 import numpy as np
 
-from trustnav_gateway.setpoints import Plan, Sample, sample, stopping_point
-from trustnav_schemas.messages import SafetyEvent
+from trustnav_gateway.occupancy import OccupancyGrid, first_occupied, segment_points
+from trustnav_gateway.setpoints import Plan, Sample, flown_path, sample, stopping_point
+from trustnav_schemas.messages import EsdfMap, SafetyEvent
 
 logger = logging.getLogger(__name__)
 
@@ -35,6 +36,16 @@ class SupervisorConfig:
     link_recovery_hold_s: after the link comes back the vehicle holds at least this long.
     max_state_age_s: a position estimate older than this (telemetry stopped while heartbeats
         have not yet timed out) is not flown on: brake and hold.
+
+    Occupancy (the mapping's ESDF, hard layer; see occupancy.py for what counts as occupied):
+    occupancy_clearance_m: a path point is occupied at a hard distance at or below this [m]
+        (0: inside an obstacle; the planner keeps the vehicle's radius itself).
+    max_map_age_s: a map older than this is not used: the occupancy check is off (reported).
+    escape_radius_m: an occupied stretch at the start of a path, within this of the vehicle, is
+        let through so that a vehicle inside a (virtual) obstacle can fly out of it.
+    require_map: refuse plans, and brake a flown one, while the occupancy check is off. Off by
+        default: the gateway also flies without a mapping service (takeoff, the trust-check
+        pattern, a mapping restart), and then reports itself degraded instead.
     """
 
     stale_after_s: float = 0.5
@@ -48,6 +59,10 @@ class SupervisorConfig:
     brake_decel_mps2: float = 2.5
     link_recovery_hold_s: float = 1.0
     max_state_age_s: float = 0.5
+    occupancy_clearance_m: float = 0.0
+    max_map_age_s: float = 2.0
+    escape_radius_m: float = 0.2
+    require_map: bool = False
 
     def __post_init__(self) -> None:
         for name in (
@@ -58,14 +73,19 @@ class SupervisorConfig:
             "max_accel_mps2",
             "max_tracking_error_m",
             "brake_decel_mps2",
+            "max_map_age_s",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(
                     f"SupervisorConfig.{name} must be a finite number > 0, got {value!r}"
                 )
-        if not (math.isfinite(self.link_recovery_hold_s) and self.link_recovery_hold_s >= 0):
-            raise ValueError("SupervisorConfig.link_recovery_hold_s must be finite and >= 0")
+        for name in ("link_recovery_hold_s", "occupancy_clearance_m", "escape_radius_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(
+                    f"SupervisorConfig.{name} must be a finite number >= 0, got {value!r}"
+                )
         low, high = np.asarray(self.geofence_min, float), np.asarray(self.geofence_max, float)
         if low.shape != (3,) or high.shape != (3,) or not np.all(np.isfinite(np.r_[low, high])):
             raise ValueError("SupervisorConfig.geofence_min/max must be finite (x, y, z) corners")
@@ -182,10 +202,17 @@ class Supervisor:
     _tracking: bool = False
     _hold_reason: str = "no plan"
     _state_stale: bool = False
+    _grid: OccupancyGrid | None = None
+    _occupancy: str = ""
 
     @property
     def plan(self) -> Plan | None:
         return self._plan
+
+    @property
+    def occupancy(self) -> str:
+        """'on', or 'off: <why>': whether plans are being checked against the map."""
+        return self._occupancy or "off: no map"
 
     def drain_events(self) -> list[SafetyEvent]:
         events, self.events = self.events, []
@@ -224,10 +251,41 @@ class Supervisor:
         if reasons:
             self.reject("; ".join(reasons), now_ns, plan.stamp_ns)
             return False
+        grid = self._usable_grid(now_ns)
+        if grid is None:
+            if self.config.require_map:
+                reason = f"occupancy check {self.occupancy} and require_map is set"
+                self.reject(reason, now_ns, plan.stamp_ns)
+                return False
+            checked = f"occupancy not checked ({self.occupancy})"
+        else:
+            where = self._enters_obstacle(plan, now_ns, position, grid)
+            if where is not None:
+                self._refuse_occupied(plan, where, now_ns, position, grid)
+                return False
+            checked = "clear of the map"
         self._plan = plan
         self._hold_reason = "no plan"
-        self._event(now_ns, "accept", "within limits", plan.stamp_ns)
+        self._event(now_ns, "accept", f"within limits; {checked}", plan.stamp_ns)
         return True
+
+    def offer_map(self, esdf: EsdfMap, now_ns: int, vehicle: VehicleSnapshot | None) -> None:
+        """A new map from mapping: plans are checked against it from now on, and the plan being
+        flown is checked again at once (an obstacle that appeared ahead stops it: brake, hold)."""
+        self._grid = OccupancyGrid.from_map(esdf)
+        grid = self._usable_grid(now_ns)
+        if self._plan is None or grid is None:
+            return
+        position = vehicle.position if vehicle is not None else None
+        where = self._enters_obstacle(self._plan, now_ns, position, grid)
+        if where is None:
+            return
+        stamp = self._plan.stamp_ns
+        reason = f"new map: the plan being flown {where}"
+        self.counters["plans_stopped_occupied"] += 1
+        self._plan, self._hold, self._tracking = None, None, False
+        self._hold_reason = reason
+        self._event(now_ns, "brake", reason, stamp)
 
     def reject(self, reason: str, now_ns: int, trajectory_stamp_ns: int | None = None) -> None:
         """Refuse a plan (from check_plan, or one that could not even be decoded) and hold."""
@@ -237,6 +295,77 @@ class Supervisor:
         self._tracking = False
         self._hold = None  # a new hold starts at the next step, from where the vehicle is then
         self._hold_reason = f"plan rejected: {reason}"
+
+    def _refuse_occupied(
+        self,
+        plan: Plan,
+        where: str,
+        now_ns: int,
+        position: np.ndarray | None,
+        grid: OccupancyGrid,
+    ) -> None:
+        """Refuse a plan through an occupied voxel; the previous plan goes on if it is still fresh
+        and clear of the same map, else hold until a plan passes."""
+        self.counters["plans_refused_occupied"] += 1
+        previous = self._plan
+        if previous is None:
+            fallback = "no previous plan: holding"
+        elif (now_ns - previous.stamp_ns) * 1e-9 > self.config.stale_after_s:
+            fallback = "the previous plan is stale: holding"
+        elif self._enters_obstacle(previous, now_ns, position, grid) is not None:
+            fallback = "the previous plan enters an occupied voxel too: holding"
+        else:
+            self.counters["plans_rejected"] += 1
+            self._event(now_ns, "reject", f"{where}; still flying the previous plan", plan.stamp_ns)
+            return
+        self.reject(f"{where}; {fallback}", now_ns, plan.stamp_ns)
+
+    def _enters_obstacle(
+        self, plan: Plan, now_ns: int, position: np.ndarray | None, grid: OccupancyGrid
+    ) -> str | None:
+        """Where the plan, from now on, enters an occupied voxel of ``grid``, in words; None: clear.
+
+        The path is the one sample() flies, every half voxel; the part already flown is skipped,
+        and the vehicle may leave an obstacle it sits in (escape_radius_m, see occupancy.py)."""
+        points, u = flown_path(plan, now_ns, grid.resolution_m / 2)
+        hit = first_occupied(
+            grid,
+            points,
+            self.config.occupancy_clearance_m,
+            escape_from=position,
+            escape_radius_m=self.config.escape_radius_m,
+        )
+        if hit is None:
+            return None
+        where, i = float(u[hit.index]), int(u[hit.index])
+        at = f"at waypoint {i}" if where == i else f"between waypoints {i} and {i + 1}"
+        return (
+            f"enters an occupied voxel {at} {_fmt(hit.position)}: "
+            f"{hit.describe_distance(self.config.occupancy_clearance_m)}"
+        )
+
+    def _usable_grid(self, now_ns: int) -> OccupancyGrid | None:
+        """The map to check against, or None while the occupancy check is off (no map, too old,
+        stamped in the future); each change of that state is logged once and counted."""
+        grid = self._grid
+        if grid is None:
+            state = "off: no map"
+        else:
+            age_s = (now_ns - grid.stamp_ns) * 1e-9
+            if age_s > self.config.max_map_age_s:
+                state = f"off: map older than {self.config.max_map_age_s} s"
+            elif age_s < -self.config.future_tolerance_s:
+                state = "off: map stamped in the future (clock skew?)"
+            else:
+                state = "on"
+        if state != self._occupancy:
+            if state == "on":
+                logger.info("occupancy check on")
+            else:
+                self.counters["occupancy_check_off"] += 1
+                logger.warning("occupancy check %s: plans are not checked against obstacles", state)
+            self._occupancy = state
+        return grid if state == "on" else None
 
     def command_hold(self, now_ns: int, reason: str = "commanded") -> None:
         """An operator's hold: latched until release_hold() (set_mode GUIDED or takeoff)."""
@@ -253,6 +382,7 @@ class Supervisor:
 
     def step(self, now_ns: int, vehicle: VehicleSnapshot) -> Decision:
         """The decision for this cycle."""
+        grid = self._usable_grid(now_ns)
         if not vehicle.connected and not self._link_ever_up:
             return Decision("none", "waiting for the vehicle's heartbeat")
         self._link_ever_up = True
@@ -289,6 +419,12 @@ class Supervisor:
             self._hold, self._tracking = None, False
             self._event(now_ns, "brake", reason, stamp)
             return self._holding(now_ns, vehicle, reason, announce=False)
+        if grid is None and self.config.require_map:
+            stamp = self._plan.stamp_ns
+            self._plan, self._hold, self._tracking = None, None, False
+            reason = f"occupancy check {self.occupancy} and require_map is set"
+            self._event(now_ns, "brake", reason, stamp)
+            return self._holding(now_ns, vehicle, reason, announce=False)
         now_sample = sample(self._plan, now_ns)
         error = float(np.linalg.norm(now_sample.position - vehicle.position))
         if error > self.config.max_tracking_error_m:
@@ -313,6 +449,20 @@ class Supervisor:
             self._event(now_ns, "brake", reason, stamp)
         return self._holding(now_ns, vehicle, reason, announce=False)
 
+    def _brakes_into_obstacle(self, now_ns: int, position: np.ndarray, stop: np.ndarray) -> bool:
+        grid = self._usable_grid(now_ns)
+        if grid is None:
+            return False
+        line = segment_points(position, stop, grid.resolution_m / 2)
+        hit = first_occupied(
+            grid,
+            line,
+            self.config.occupancy_clearance_m,
+            escape_from=position,
+            escape_radius_m=self.config.escape_radius_m,
+        )
+        return hit is not None
+
     def _idle(self, status: str) -> Decision:
         self._plan, self._hold, self._tracking = None, None, False
         return Decision("none", status)
@@ -323,6 +473,13 @@ class Supervisor:
         if self._hold is None:
             point = stopping_point(vehicle.position, vehicle.velocity, self.config.brake_decel_mps2)
             point = np.clip(point, self.config.geofence_min, self.config.geofence_max)
+            if self._brakes_into_obstacle(now_ns, vehicle.position, point):
+                # Stop harder than brake_decel_mps2 (the autopilot overshoots and comes back)
+                # rather than aim the hold into an obstacle.
+                point = np.clip(
+                    vehicle.position, self.config.geofence_min, self.config.geofence_max
+                )
+                reason = f"{reason} (the stopping point is past an occupied voxel: holding here)"
             self._hold = _Hold(point, reason)
             self._tracking = False
             if announce:
