@@ -3,7 +3,8 @@
 The parent publishes; a child process subscribes through trustnav_bus, decodes and validates each
 message. Latency is one-way, from just before encoding to just after validation (both processes
 read the same CLOCK_REALTIME). Two payloads: a ~1 KB Trajectory and a 640x480 RgbdFrame
-(RGB uint8 + float32 depth, 2.1 MB).
+(RGB uint8 + float32 depth, 2.1 MB). The bus settings come from the environment as for any
+service, so `TRUSTNAV_BUS_SHARED_MEMORY=false trustnav bench bus` measures the TCP-only path.
 """
 
 import json

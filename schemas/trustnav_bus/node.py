@@ -3,9 +3,19 @@
 Zenoh callbacks only hand samples to an inbox (never decode, block or call zenoh there); decoding,
 validation and user code run on the service's own threads. A payload that fails to decode is
 counted, logged at most once per key every few seconds, and dropped; the subscriber keeps running.
+
+Copies of a large payload (codec.encode copies each array once into the payload): with
+``BusSettings.shared_memory`` (the default) a payload of SHM_MIN_BYTES or more is copied once into
+a buffer of the node's zenoh shared-memory pool and only a reference to it crosses the link; a
+receiver on the same host copies it out once (``ZBytes.to_bytes``: zenoh-python exposes no buffer
+of a payload) and decodes the arrays as views of that copy. The receiver lets go of the shared
+buffer as soon as it has copied it, so a subscriber that holds decoded messages holds no pool
+memory; at most one undecoded sample per latest-only subscription waits in its inbox. When the
+pool cannot be created or is full, the payload goes as plain bytes (counted as ``shm_fallback``).
 """
 
 import logging
+import os
 import signal
 import threading
 import time
@@ -28,6 +38,10 @@ R = TypeVar("R", bound=Message)
 
 #: A source whose stamps jump back by more than this restarted (a replay, a rebooted camera).
 RESTART_GAP_NS = 5_000_000_000
+#: Payloads from this size on are published from shared memory (when it is on).
+SHM_MIN_BYTES = 64 * 1024
+#: Where zenoh's POSIX shared-memory segments live on Linux.
+SHM_DIR = "/dev/shm"
 
 
 class RequestError(RuntimeError):
@@ -90,6 +104,71 @@ class _Inbox:
             self._cond.notify_all()
 
 
+def _shm_free_bytes() -> int | None:
+    """Free bytes of the shared-memory filesystem (None where there is none to ask).
+
+    A POSIX segment larger than what its tmpfs has free maps fine and then kills the process with
+    SIGBUS when a page beyond the limit is written (Docker's default /dev/shm is 64 MB)."""
+    try:
+        stat = os.statvfs(SHM_DIR)
+    except (OSError, AttributeError):
+        return None
+    return stat.f_bavail * stat.f_frsize
+
+
+class SharedMemoryPool:
+    """A node's zenoh shared-memory pool for large payloads, created on first use.
+
+    ``wrap(payload)`` gives a ZBytes over a pool buffer holding a copy of ``payload``, or
+    ``payload`` itself when it is small, the pool cannot be created, or the pool is full.
+    """
+
+    def __init__(self, node: "Node", size_bytes: int):
+        self._node = node
+        self._size = size_bytes
+        self._provider: Any = None
+        self._unavailable = False
+        self._lock = threading.Lock()
+
+    def _get_provider(self) -> Any:
+        with self._lock:
+            if self._provider is None and not self._unavailable:
+                try:
+                    free = _shm_free_bytes()
+                    if free is not None and free < self._size:
+                        raise OSError(
+                            f"{SHM_DIR} has {free >> 20} MiB free, the pool needs "
+                            f"{self._size >> 20} MiB (BusSettings.shm_pool_mib)"
+                        )
+                    from zenoh import shm
+
+                    self._policy = shm.GarbageCollect(shm.JustAlloc(), shm.Defragment())
+                    self._provider = shm.ShmProvider.default_backend(self._size)
+                except Exception as error:  # no room, no /dev/shm, a zenoh without SHM
+                    self._unavailable = True
+                    self._node.stats.count("shm_unavailable")
+                    self._node.stats.error(f"shared memory unavailable: {error}")
+                    log.warning("shared memory unavailable, publishing bytes: %s", error)
+            return self._provider
+
+    def wrap(self, payload: bytes) -> "bytes | zenoh.ZBytes":
+        if len(payload) < SHM_MIN_BYTES or not isinstance(payload, bytes | bytearray):
+            return payload
+        provider = self._get_provider()
+        if provider is None:
+            return payload
+        try:
+            buffer = provider.alloc(len(payload), self._policy)
+        except Exception as error:  # pool full: receivers still hold its buffers
+            self._node.stats.count("shm_fallback")
+            self._node.errors.warning(
+                "shm", f"pool full, {len(payload)} bytes sent as bytes: {error}"
+            )
+            return payload
+        buffer[0 : len(payload)] = payload
+        return zenoh.ZBytes(buffer)
+
+
 class Publisher(Generic[M]):
     """Publishes messages of one type on one key."""
 
@@ -100,7 +179,9 @@ class Publisher(Generic[M]):
             zenoh.CongestionControl.DROP if key.topic.sensor else zenoh.CongestionControl.BLOCK
         )
         self._publisher = node.session.declare_publisher(
-            key.expr, encoding=zenoh.Encoding(codec.ENCODING), congestion_control=congestion
+            key.expr,
+            encoding=zenoh.Encoding(codec.ENCODING),
+            congestion_control=congestion,
         )
 
     def put(self, message: M) -> None:
@@ -108,12 +189,15 @@ class Publisher(Generic[M]):
             raise TypeError(
                 f"{self.key.expr} carries {self.key.type.__name__}, not {type(message).__name__}"
             )
-        self._publisher.put(codec.encode(message))
+        payload = codec.encode(message)
+        shm = self._node.shm
+        self._publisher.put(shm.wrap(payload) if shm is not None else payload)
         self._node.stats.message(self.key.expr, "out")
 
     def put_raw(self, payload: bytes) -> None:
         """Publish already-encoded bytes (replay, fuzzing); nothing is checked."""
-        self._publisher.put(payload)
+        shm = self._node.shm
+        self._publisher.put(shm.wrap(payload) if shm is not None else payload)
         self._node.stats.message(self.key.expr, "out")
 
     def undeclare(self) -> None:
@@ -283,6 +367,11 @@ class Node:
         self._tokens: list[zenoh.LivelinessToken] = []
         self._status_thread: threading.Thread | None = None
         self.session: zenoh.Session | None = None
+        self.shm: SharedMemoryPool | None = (
+            SharedMemoryPool(self, self.settings.shm_pool_mib << 20)
+            if self.settings.shared_memory
+            else None
+        )
 
     @property
     def instance(self) -> str:

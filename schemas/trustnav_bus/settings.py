@@ -62,6 +62,18 @@ class BusSettings(BaseSettings):
         default=None, description="a zenoh JSON5 config file applied first"
     )
     status_period_s: float = Field(default=1.0, gt=0, le=60, description="[s] ServiceStatus period")
+    shared_memory: bool = Field(
+        default=True,
+        description="zenoh shared memory between processes of one host: large payloads are "
+        "published from this node's pool and cross without the TCP copies (off: TCP only)",
+    )
+    shm_pool_mib: int = Field(
+        default=64,
+        ge=1,
+        le=4096,
+        description="[MiB] this node's shared-memory pool for large payloads, created on the "
+        "first one; when it is full (receivers still hold its buffers) payloads go as bytes",
+    )
 
     @field_validator("namespaces")
     @classmethod
@@ -94,6 +106,7 @@ class BusSettings(BaseSettings):
         config.insert_json5("connect/endpoints", json.dumps(self.connect))
         config.insert_json5("listen/endpoints", json.dumps(self.listen))
         config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        config.insert_json5("transport/shared_memory/enabled", json.dumps(self.shared_memory))
         return config
 
 

@@ -9,8 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from testutil import wait_until
+from zenoh import shm
 
-from trustnav_bus import Node, RequestError
+import trustnav_bus.node as node_module
+from trustnav_bus import BusSettings, Node, RequestError
 from trustnav_schemas import keys
 from trustnav_schemas.messages import Goal, PlanRequest, RgbdFrame, ServiceStatus, Trajectory
 
@@ -177,3 +179,145 @@ def test_stop_from_another_thread_ends_running(bus_settings):
     with Node("a", bus_settings("a"), handle_signals=False) as node:
         threading.Timer(0.2, node.stop).start()
         assert node.wait(5.0) and not node.running
+
+
+def _frames(n: int, width: int = 640, height: int = 480) -> list[RgbdFrame]:
+    base = RgbdFrame.example(width=width, height=height)
+    rng = np.random.default_rng(3)
+    return [
+        base.model_copy(
+            update={
+                "frame_id": i,
+                "stamp_ns": base.stamp_ns + i,
+                "depth": rng.uniform(0.3, 8.0, base.depth.shape).astype(np.float32),
+            }
+        )
+        for i in range(n)
+    ]
+
+
+def _shm_samples(node: Node, key) -> list[bool]:
+    """Whether each raw sample on ``key`` arrived as shared memory (a second, raw subscriber)."""
+    seen: list[bool] = []
+    subscriber = node.session.declare_subscriber(
+        key.expr, lambda sample: seen.append(sample.payload.as_shm() is not None)
+    )
+    node._closables.append(subscriber)
+    return seen
+
+
+def test_shared_memory_buffers_are_released_while_frames_are_held(bus_settings):
+    """A pool of 8 MiB holds 3 frames of 2.1 MB: 24 frames go through it only if the subscriber
+    lets go of each buffer, both when its latest-only inbox replaces an unread sample and when
+    the consumer keeps every decoded frame."""
+    frames = _frames(24)
+    key = keys.CAMERA_RGBD.at("uav1")
+    with (
+        Node("cam", bus_settings("cam", shm_pool_mib=8), handle_signals=False) as cam,
+        Node("user", bus_settings("user"), handle_signals=False) as user,
+    ):
+        latest = user.subscribe_latest(key)
+        via_shm = _shm_samples(user, key)
+        publisher = cam.publisher(key)
+        time.sleep(0.5)
+        for frame in frames[:12]:  # nobody reads: the inbox keeps replacing its one sample
+            publisher.put(frame)
+            time.sleep(0.02)
+        time.sleep(0.3)
+        assert latest.get(timeout=2.0).frame_id == 11
+        held = []
+        for frame in frames[12:]:  # read and keep every frame
+            publisher.put(frame)
+            message = latest.get(timeout=2.0)
+            assert message is not None and message.frame_id == frame.frame_id
+            held.append(message)
+        assert wait_until(lambda: len(via_shm) == 24)
+        assert all(via_shm), via_shm
+        assert cam.stats.counter("shm_fallback") == 0
+        for message, frame in zip(held, frames[12:], strict=True):
+            assert np.array_equal(message.depth, frame.depth)
+            assert np.array_equal(message.rgb, frame.rgb)
+
+
+def test_full_pool_falls_back_to_bytes(bus_settings):
+    frame = _frames(1)[0]  # 2.1 MB, more than the 1 MiB pool
+    key = keys.CAMERA_RGBD.at("uav1")
+    with (
+        Node("cam", bus_settings("cam", shm_pool_mib=1), handle_signals=False) as cam,
+        Node("user", bus_settings("user"), handle_signals=False) as user,
+    ):
+        latest = user.subscribe_latest(key)
+        publisher = cam.publisher(key)
+        time.sleep(0.5)
+        publisher.put(frame)
+        message = latest.get(timeout=2.0)
+        assert message is not None and np.array_equal(message.depth, frame.depth)
+        assert cam.stats.counter("shm_fallback") == 1
+
+
+def test_unavailable_shared_memory_falls_back_to_bytes(bus_settings, monkeypatch):
+    class NoShm:
+        @classmethod
+        def default_backend(cls, size):
+            raise OSError("no /dev/shm here")
+
+    monkeypatch.setattr(shm, "ShmProvider", NoShm)
+    frames = _frames(2, 320, 240)
+    key = keys.CAMERA_RGBD.at("uav1")
+    with (
+        Node("cam", bus_settings("cam"), handle_signals=False) as cam,
+        Node("user", bus_settings("user"), handle_signals=False) as user,
+    ):
+        received = []
+        user.subscribe(key, received.append)
+        publisher = cam.publisher(key)
+        time.sleep(0.5)
+        for frame in frames:
+            publisher.put(frame)
+        assert wait_until(lambda: len(received) == 2)
+        assert cam.stats.counter("shm_unavailable") == 1  # tried once, then bytes
+        assert np.array_equal(received[1].depth, frames[1].depth)
+
+
+def test_shared_memory_off_sends_bytes_over_tcp(bus_settings):
+    frames = _frames(3, 320, 240)
+    key = keys.CAMERA_RGBD.at("uav1")
+    with (
+        Node("cam", bus_settings("cam", shared_memory=False), handle_signals=False) as cam,
+        Node("user", bus_settings("user"), handle_signals=False) as user,
+    ):
+        assert cam.shm is None
+        received = []
+        user.subscribe(key, received.append)
+        via_shm = _shm_samples(user, key)
+        publisher = cam.publisher(key)
+        time.sleep(0.5)
+        for frame in frames:
+            publisher.put(frame)
+        assert wait_until(lambda: len(received) == 3 and len(via_shm) == 3)
+        assert not any(via_shm)
+        assert [m.frame_id for m in received] == [0, 1, 2]
+        assert np.array_equal(received[2].depth, frames[2].depth)
+
+
+def test_shared_memory_setting_reaches_the_zenoh_config():
+    assert BusSettings().zenoh().get_json("transport/shared_memory/enabled") == "true"
+    off = BusSettings(shared_memory=False).zenoh()
+    assert off.get_json("transport/shared_memory/enabled") == "false"
+
+
+def test_pool_larger_than_the_free_shared_memory_is_not_created(bus_settings, monkeypatch):
+    monkeypatch.setattr(node_module, "_shm_free_bytes", lambda: 16 << 20)  # a 16 MiB /dev/shm
+    frame = _frames(1, 320, 240)[0]
+    key = keys.CAMERA_RGBD.at("uav1")
+    with (
+        Node("cam", bus_settings("cam", shm_pool_mib=64), handle_signals=False) as cam,
+        Node("user", bus_settings("user"), handle_signals=False) as user,
+    ):
+        latest = user.subscribe_latest(key)
+        publisher = cam.publisher(key)
+        time.sleep(0.5)
+        publisher.put(frame)
+        assert latest.get(timeout=2.0) is not None
+        assert cam.stats.counter("shm_unavailable") == 1
+        assert "16 MiB free, the pool needs 64 MiB" in cam.status().last_error

@@ -1,6 +1,8 @@
-"""The decoder turns every malformed payload into a DecodeError with a reason, never a crash."""
+"""The decoder turns every malformed payload into a DecodeError with a reason, never a crash.
 
-import msgpack
+The version-2 framing itself (offsets, the old format, recordings) is tested in test_codec_wire.py.
+"""
+
 import numpy as np
 import pytest
 
@@ -45,34 +47,9 @@ def test_wrong_type_on_a_key_is_named():
         codec.decode(codec.encode(Goal.example()), RgbdFrame)
 
 
-def test_unsupported_version_is_named():
-    envelope = msgpack.unpackb(codec.encode(Goal.example()))
-    envelope["version"] = 99
-    with pytest.raises(codec.DecodeError, match="version 99"):
-        codec.decode(msgpack.packb(envelope), Goal)
-
-
-def _frame_envelope():
-    return msgpack.unpackb(codec.encode(RgbdFrame.example()), raw=False)
-
-
-@pytest.mark.parametrize(
-    ("mutate", "reason"),
-    [
-        (lambda nd: nd.__setitem__(0, "|O"), "not allowed"),
-        (lambda nd: nd.__setitem__(1, [99, 99]), "needs"),
-        (lambda nd: nd.__setitem__(1, [-1, 8]), "not a list of sizes"),
-        (lambda nd: nd.__setitem__(2, "text"), "not raw bytes"),
-        (lambda nd: nd.__setitem__(0, "<f4"), "float32 .6, 8, 3. needs 576 bytes"),
-    ],
-)
-def test_bad_array_headers_are_named(mutate, reason):
-    envelope = _frame_envelope()
-    mutate(envelope["data"]["rgb"]["__nd__"])
-    with pytest.raises(codec.DecodeError, match=reason):
-        codec.decode(msgpack.packb(envelope, use_bin_type=True), RgbdFrame)
-
-
 def test_decoded_arrays_are_zero_copy_views():
-    frame = codec.decode(codec.encode(RgbdFrame.example()), RgbdFrame)
-    assert not frame.rgb.flags.writeable
+    payload = codec.encode(RgbdFrame.example())
+    frame = codec.decode(payload, RgbdFrame)
+    raw = np.frombuffer(payload, dtype=np.uint8)
+    assert np.shares_memory(frame.rgb, raw) and np.shares_memory(frame.depth, raw)
+    assert not frame.rgb.flags.writeable and not frame.depth.flags.writeable
