@@ -38,6 +38,7 @@ services:
   router:
     image: eclipse/zenoh:${ZENOH_VERSION:-1.10.2}
     network_mode: host
+    ipc: host  # zenoh shared memory between containers (large frames without a TCP copy)
     restart: unless-stopped
     # All interfaces, so the companion computer reaches it; no REST API, no multicast scouting.
     command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting", "--rest-http-port", "none"]
@@ -54,6 +55,7 @@ services:
         IMPORTS: torch cv2
     command: ["trustnav", "service", "reliability"]
     network_mode: host
+    ipc: host  # zenoh shared memory between containers (large frames without a TCP copy)
     restart: unless-stopped
     depends_on: [router]
     deploy: *gpu
@@ -75,6 +77,7 @@ services:
         IMPORTS: torch diffusers
     command: ["trustnav", "service", "planner"]
     network_mode: host
+    ipc: host  # zenoh shared memory between containers (large frames without a TCP copy)
     restart: unless-stopped
     depends_on: [router]
     deploy: *gpu
@@ -97,6 +100,7 @@ services:
         FORBID: torch open3d
     command: ["trustnav", "service", "mapping"]
     network_mode: host
+    ipc: host  # zenoh shared memory between containers (large frames without a TCP copy)
     restart: unless-stopped
     depends_on: [router]
     environment:
@@ -116,6 +120,7 @@ services:
     # An existing file is never overwritten: the recorder adds the time to the name.
     command: ["trustnav", "service", "recorder", "--output", "/recordings/flight.mcap"]
     network_mode: host
+    ipc: host  # zenoh shared memory between containers (large frames without a TCP copy)
     restart: unless-stopped
     depends_on: [router]
     environment:
@@ -137,6 +142,7 @@ services:
         FORBID: torch open3d
     command: ["trustnav", "service", "vehicle_gateway"]
     network_mode: host
+    ipc: host  # zenoh shared memory between containers (large frames without a TCP copy)
     restart: unless-stopped
     environment:
       <<: *bus
@@ -158,6 +164,7 @@ services:
         FORBID: torch open3d
     command: ["trustnav", "service", "realsense_camera"]
     network_mode: host
+    ipc: host  # zenoh shared memory between containers (large frames without a TCP copy)
     restart: unless-stopped
     privileged: true  # USB access to the camera, which re-enumerates when the stream starts
     volumes:
@@ -185,6 +192,7 @@ services:
         FORBID: torch
     command: ["trustnav", "service", "sim_vehicle"]
     network_mode: host
+    ipc: host  # zenoh shared memory between containers (large frames without a TCP copy)
     restart: unless-stopped
     depends_on: [router]
     environment:
@@ -196,6 +204,7 @@ services:
     build: *sim-build
     command: ["trustnav", "service", "sim_camera"]
     network_mode: host
+    ipc: host  # zenoh shared memory between containers (large frames without a TCP copy)
     restart: unless-stopped
     depends_on: [router]
     environment:

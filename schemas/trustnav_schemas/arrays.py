@@ -108,6 +108,6 @@ class Array:
         nested["x-dtype"] = [d.name for d in self.dtypes]
         nested["x-shape"] = [d if d is not None else -1 for d in self.shape]
         nested["description"] = (
-            f"{self.describe()}; msgpack: map {{'__nd__': [dtype, shape, raw bytes]}}, JSON: nested lists"
+            f"{self.describe()}; binary: raw bytes in the payload's tail, JSON: nested lists"
         )
         return nested
