@@ -20,6 +20,9 @@ def test_bench_json_has_the_issue_fields(monkeypatch):
     for size in ("80x60", "160x120"):
         stats = out["update_ms"][size]
         assert 0 < stats["p50"] <= stats["p95"]
+        stages = out["stage_ms_p50"][size]
+        assert set(stages) == {"observe", "fuse", "window", "esdf_hard", "esdf_soft"}
+        assert all(ms >= 0 for ms in stages.values()) and sum(stages.values()) > 0
     assert out["peak_rss_mb"] > 0 and out["grid"] == [80, 80, 30]
 
 

@@ -123,3 +123,36 @@ def test_a_move_beyond_the_world_grid_starts_afresh(room, integrate):
     np.testing.assert_array_equal(core.map.origin_index, fresh.map.origin_index)
     np.testing.assert_array_equal(core.map.hard, fresh.map.hard)  # nothing old wrapped in
     assert esdf.observed.any()
+
+
+def test_points_outside_the_grid_change_nothing():
+    from trustnav_mapping.fusion import FusedMap
+    from trustnav_mapping.observation import Observation
+
+    config = MappingConfig(local_extent_m=(1.0, 1.0, 1.0), world_extent_m=(2.0, 2.0, 1.0))
+    fused = FusedMap(config)
+    fused.ensure_contains(np.zeros(3, np.int64), np.array([10, 10, 10]))
+    lo = fused.origin_index * config.resolution_m
+    hi = lo + np.array(config.world_extent_m)
+    half = config.resolution_m / 2
+    outside = np.array(
+        [
+            lo - (half, 0, 0),  # just below: truncation alone would round it into voxel 0
+            lo - (0, 0, half),
+            hi - np.array((0.0, half, half)),  # x on the far face: outside
+            (np.nan, 0.0, 0.0),
+            (np.inf, 0.0, 0.0),
+            (1e12, 0.0, 0.0),
+        ],
+        dtype=np.float32,
+    )
+    assert np.all(fused.flat_index(outside) == -1)
+    inside = np.array([lo + half, hi - half], dtype=np.float32)
+    assert fused.flat_index(inside).tolist() == [0, fused.hard.size - 1]
+    before = fused.cells.copy()
+    empty = np.zeros((0, 3), np.float32)
+    edge = outside[:3]  # what an observation can hold: finite points off the grid
+    fused.integrate(Observation(np.zeros(3, np.float32), edge, edge, edge, edge, {}), 1.0)
+    np.testing.assert_array_equal(fused.cells, before)
+    fused.integrate(Observation(np.zeros(3, np.float32), inside, empty, empty, empty, {}), 2.0)
+    assert np.count_nonzero(fused.hard) == 2 and not fused._evidence.any()

@@ -6,7 +6,7 @@ from pydantic import ValidationError
 
 from trustnav_mapping.config import MappingConfig
 from trustnav_mapping.observation import observe, ray_strides
-from trustnav_mapping.synthetic import intrinsics_for
+from trustnav_mapping.synthetic import intrinsics_for, look_at
 
 
 def test_virtual_depths_run_near_to_far_no_wider_than_a_voxel():
@@ -73,3 +73,34 @@ def test_uint8_reliability_and_wrong_shapes():
         observe(config, depth, K, np.eye(4), np.full((24, 32), 1.5, dtype=np.float32))
     with pytest.raises(ValueError, match="float metres"):
         observe(config, depth.astype(np.uint16), K, np.eye(4))
+
+
+@pytest.mark.parametrize(("width", "height"), [(320, 240), (640, 480)])  # base grid 1 and 3
+def test_virtual_points_project_back_onto_their_pixels_at_the_virtual_depths(width, height):
+    config = MappingConfig()
+    K = intrinsics_for(width, height)
+    eye = np.array([1.0, -2.0, 1.5])
+    T = look_at(eye, eye + np.array([np.cos(0.7), np.sin(0.7), -0.2]))  # turned, tilted, moved
+    depth = np.full((height, width), 3.0, dtype=np.float32)
+    m = np.ones((height, width), dtype=np.float32)
+    m[height // 4 : height // 2, width // 5 : width // 2] = 0.1  # hard block
+    m[height // 2 :, width // 2 :] = 0.5  # soft block
+    obs = observe(config, depth, K, T, m)
+    fx, fy, cx, cy = K
+    for cloud, low, high in ((obs.virtual_hard, 0.0, 0.3), (obs.virtual_soft, 0.3, 0.6)):
+        assert len(cloud) > 0
+        cam = (cloud - T[:3, 3]) @ T[:3, :3]
+        z = cam[:, 2]
+        depths = config.virtual_depths()
+        assert np.abs(z[:, None] - depths[None, :]).min(axis=1).max() < 1e-4
+        u = fx * cam[:, 0] / z + cx
+        v = fy * cam[:, 1] / z + cy
+        assert np.abs(u - np.rint(u)).max() < 1e-2 and np.abs(v - np.rint(v)).max() < 1e-2
+        values = m[np.rint(v).astype(int), np.rint(u).astype(int)]
+        assert np.all((values > low) & (values <= high))
+    # Free space: only on reliable rays, never deeper than the surface less the margin.
+    cam = (obs.free_points - T[:3, 3]) @ T[:3, :3]
+    assert cam[:, 2].max() <= 3.0 - config.surface_margin_m + 1e-4
+    u = np.rint(fx * cam[:, 0] / cam[:, 2] + cx).astype(int)
+    v = np.rint(fy * cam[:, 1] / cam[:, 2] + cy).astype(int)
+    assert np.all(m[v, u] > config.tau_soft)

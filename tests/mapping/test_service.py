@@ -123,21 +123,37 @@ def test_service_maps_answers_queries_and_rejects_bad_input(mapping_service, bus
         assert reply is not None and reply.map_stamp_ns == frame.stamp_ns
         assert reply.hard[0] <= 0.1  # the glass pane is a hard obstacle
 
-        def rejected(what, make, expect_map):
-            before, n_maps = counter(f"rejected:{NS}/{what}"), len(maps)
+        def rejected(what, make, expect_map, why):
+            name = f"rejected:{NS}/{what}"
+            before, n_maps = counter(name), len(maps)
             make()
-            assert wait_until(lambda: counter(f"rejected:{NS}/{what}") > before, timeout=10), what
+            assert wait_until(lambda: counter(name) > before, timeout=10), what
+            # The status that counts the rejection says why.
+            first = next(s for s in statuses if s.counters.get(name, 0) > before)
+            assert why in (first.last_error or ""), (what, first.last_error)
             time.sleep(0.3)
             assert (len(maps) > n_maps) == expect_map, what
 
+        def served_stamp():
+            query = DistanceQuery(stamp_ns=time.time_ns(), points=GLASS.astype(np.float32))
+            return node.request(keys.MAPPING_QUERY.at(NS), query, timeout=2.0).map_stamp_ns
+
         nan_frame, _ = frame_and_map(1, depth=np.full((HEIGHT, WIDTH), np.nan, np.float32))
-        rejected("depth", lambda: frames.put(nan_frame), expect_map=False)
+        rejected("depth", lambda: frames.put(nan_frame), False, "0.0% of depth pixels are valid")
         jumped, _ = frame_and_map(2, eye=EYE + np.array([-3.0, 0.0, 0.0]))
-        rejected("pose", lambda: frames.put(jumped), expect_map=False)
+        rejected("pose", lambda: frames.put(jumped), False, "pose jumped 3.00 m")
+        # Both rejected frames left the last good map in service.
+        assert served_stamp() == frame.stamp_ns
         small, small_map = frame_and_map(3)
         small_map = small_map.model_copy(update={"reliability": np.zeros((10, 10), np.uint8)})
-        rejected("reliability", lambda: (reliability.put(small_map), frames.put(small)), True)
-        assert not maps[-1].used_reliability
+        rejected(
+            "reliability",
+            lambda: (reliability.put(small_map), frames.put(small)),
+            True,
+            "is (10, 10), depth is (120, 160)",
+        )
+        assert not maps[-1].used_reliability  # the frame itself was mapped, depth only
+        assert served_stamp() == small.stamp_ns
         # Garbage bytes on the camera key: counted by the bus, and the service keeps serving.
         raw = node.session.declare_publisher(keys.CAMERA_RGBD.at(NS).expr)
         for size in (1, 17, 4000):
@@ -148,7 +164,7 @@ def test_service_maps_answers_queries_and_rejects_bad_input(mapping_service, bus
         time.sleep(0.05)
         reliability.put(good_map)
         assert wait_until(lambda: maps[-1].source_frame_id == 4, timeout=10)
-        assert maps[-1].used_reliability
+        assert maps[-1].used_reliability and served_stamp() == good.stamp_ns
         camera = keys.CAMERA_RGBD.at(NS).expr
         # Latest-only: garbage that arrives while another payload waits replaces it (dropped).
         assert wait_until(lambda: statuses[-1].streams[camera].decode_errors >= 1)

@@ -35,13 +35,15 @@ def camera_path(n: int) -> list[np.ndarray]:
 
 def time_updates(
     width: int, height: int, frames: int, config: MappingConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """(wall, cpu): float (frames,) milliseconds per MappingCore.update at width x height; the
-    process CPU time is what a loaded machine distorts least."""
+) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+    """(wall, cpu, stages): float (frames,) milliseconds per MappingCore.update at width x height
+    (the process CPU time is what a loaded machine distorts least), and the median wall
+    milliseconds of each of its stages (MappingCore.stage_ms)."""
     world = BoxWorld.room()
     K = intrinsics_for(width, height)
     core = MappingCore(config)
     wall, cpu = [], []
+    stages: dict[str, list[float]] = {}
     for i, T in enumerate(camera_path(frames + WARMUP_FRAMES)):
         depth, reliability = world.render(K, height, width, T)
         started, started_cpu = time.perf_counter(), time.process_time()
@@ -49,23 +51,27 @@ def time_updates(
         if i >= WARMUP_FRAMES:
             wall.append((time.perf_counter() - started) * 1e3)
             cpu.append((time.process_time() - started_cpu) * 1e3)
-    return np.array(wall), np.array(cpu)
+            for name, ms in core.stage_ms.items():
+                stages.setdefault(name, []).append(ms)
+    medians = {name: round(float(np.median(ms)), 2) for name, ms in stages.items()}
+    return np.array(wall), np.array(cpu), medians
 
 
 def run_bench(frames: int = 40, edt_threads: int = 1) -> dict:
-    """{"update_ms": {"WxH": {"p50", "p95"}}, "peak_rss_mb", "update_cpu_ms", "grid",
-    "resolution_m"} on the default grid (update_ms is wall time)."""
+    """{"update_ms": {"WxH": {"p50", "p95"}}, "peak_rss_mb", "update_cpu_ms", "stage_ms_p50",
+    "grid", "resolution_m"} on the default grid (update_ms and the stages are wall time)."""
     config = MappingConfig(edt_threads=edt_threads)
-    result: dict = {"update_ms": {}, "update_cpu_ms": {}}
+    result: dict = {"update_ms": {}, "update_cpu_ms": {}, "stage_ms_p50": {}}
     for width, height in RESOLUTIONS:
         log.info("timing %d updates at %dx%d", frames, width, height)
-        for name, ms in zip(
-            ("update_ms", "update_cpu_ms"), time_updates(width, height, frames, config), strict=True
-        ):
-            result[name][f"{width}x{height}"] = {
+        wall, cpu, stages = time_updates(width, height, frames, config)
+        size = f"{width}x{height}"
+        for name, ms in (("update_ms", wall), ("update_cpu_ms", cpu)):
+            result[name][size] = {
                 "p50": round(float(np.percentile(ms, 50)), 2),
                 "p95": round(float(np.percentile(ms, 95)), 2),
             }
+        result["stage_ms_p50"][size] = stages
     result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     result["grid"] = list(config.local_shape)
     result["resolution_m"] = config.resolution_m

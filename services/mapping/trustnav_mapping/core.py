@@ -5,6 +5,8 @@ Pure arrays, no bus: the service, the bench and the evaluation all drive this on
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from trustnav_mapping.config import MappingConfig
@@ -23,6 +25,9 @@ class MappingCore:
         self.local_size = np.array(self.config.local_shape, dtype=np.int64)
         self._epoch_ns: int | None = None
         self.used_reliability = False
+        #: wall milliseconds of the last update's stages: observe (points, virtual obstacles,
+        #: free space), fuse (log-odds), window (cut the local grid), esdf_hard, esdf_soft
+        self.stage_ms: dict[str, float] = {}
 
     def reset(self) -> None:
         """Forget the map (e.g. after the pose estimate relocalised)."""
@@ -48,7 +53,9 @@ class MappingCore:
 
         center: where the local grid should sit [m, world] (the vehicle); None = the camera.
         Raises ValueError on bad input, leaving the map untouched."""
+        started = time.perf_counter()
         obs = observe(self.config, depth, intrinsics, T_world_camera, reliability, clear_free_space)
+        observed = time.perf_counter()
         if self._epoch_ns is None:
             self._epoch_ns = int(stamp_ns)
         center = obs.camera_position if center is None else np.asarray(center, dtype=np.float64)
@@ -56,17 +63,27 @@ class MappingCore:
         self.map.ensure_contains(self.local_lo(center), self.local_size)
         self.map.integrate(obs, (int(stamp_ns) - self._epoch_ns) * 1e-9)
         self.used_reliability = reliability is not None
+        self.stage_ms["observe"] = (observed - started) * 1e3
+        self.stage_ms["fuse"] = (time.perf_counter() - observed) * 1e3
         return obs
 
     def local_esdf(self, center: np.ndarray, stamp_ns: int = 0) -> LocalEsdf:
         """The hard and soft signed distance fields of the local grid centred on ``center`` [m]."""
         c = self.config
+        started = time.perf_counter()
         lo = self.local_lo(center)
         self.map.ensure_contains(lo, self.local_size)
         hard_occ, soft_occ, observed = self.map.window(lo, self.local_size)
+        cut = time.perf_counter()
+        hard = signed_distance(hard_occ, c.resolution_m, c.truncation_m, c.edt_threads)
+        hard_done = time.perf_counter()
+        soft = signed_distance(soft_occ, c.resolution_m, c.truncation_m, c.edt_threads)
+        self.stage_ms["window"] = (cut - started) * 1e3
+        self.stage_ms["esdf_hard"] = (hard_done - cut) * 1e3
+        self.stage_ms["esdf_soft"] = (time.perf_counter() - hard_done) * 1e3
         return LocalEsdf(
-            hard=signed_distance(hard_occ, c.resolution_m, c.truncation_m, c.edt_threads),
-            soft=signed_distance(soft_occ, c.resolution_m, c.truncation_m, c.edt_threads),
+            hard=hard,
+            soft=soft,
             observed=observed,
             origin=(lo + 0.5) * c.resolution_m,
             resolution_m=c.resolution_m,

@@ -35,8 +35,9 @@ class FusedMap:
         self.cells = np.empty((*config.world_shape, 3), dtype=np.float32)
         self.cells[:] = UNKNOWN
         self.origin_index: np.ndarray | None = None
-        # Padded to whole 8-byte words for _nonzero_bytes.
-        self._evidence = np.zeros(-(-self.cells[..., 0].size // 8) * 8, dtype=np.uint8)
+        # One spare byte (for points outside the grid), padded to whole 8-byte words for
+        # _nonzero_bytes.
+        self._evidence = np.zeros(-(-(self.cells[..., 0].size + 1) // 8) * 8, dtype=np.uint8)
         self._last_decay_s = -np.inf
 
     @property
@@ -90,15 +91,37 @@ class FusedMap:
         outside the grid."""
         if self.origin_index is None or len(points) == 0:
             return np.full(len(points), -1, dtype=np.int64)
-        q = points.astype(np.float32, copy=False) * np.float32(1.0 / self.config.resolution_m)
-        q -= self.origin_index.astype(np.float32)
+        return self._cell_index(points, -1, clamp=True).astype(np.int64)
+
+    def _cell_index(self, points: np.ndarray, outside: int, clamp: bool) -> np.ndarray:
+        """int32 flat cell indices of float (N, 3) world points, ``outside`` for points beyond the
+        grid. One axis at a time (contiguous passes over a column are several times faster than
+        whole-row arithmetic on (N, 3)): floor, then one unsigned compare per axis catches both
+        ends. clamp: first clamp to [-1, n] (NaN too), for points that may be non-finite or beyond
+        the integer range; an observation's points are neither (finite, within max_depth_m of a
+        camera inside the grid)."""
+        inv = np.float32(1.0 / self.config.resolution_m)
         nx, ny, nz = (int(n) for n in self.shape)
-        x, y, z = q[:, 0], q[:, 1], q[:, 2]
-        inside = (x >= 0) & (x < nx) & (y >= 0) & (y < ny) & (z >= 0) & (z < nz)
-        # Truncation is floor for the non-negative coordinates that are kept.
-        i = q.astype(np.int64)
-        flat = (i[:, 0] * ny + i[:, 1]) * nz + i[:, 2]
-        flat[~inside] = -1
+        index = np.int32 if nx * ny * nz < 2**31 - 1 else np.int64
+        unsigned = np.uint32 if index is np.int32 else np.uint64
+        flat = inside = None
+        for axis, (n, step) in enumerate(((nx, ny * nz), (ny, nz), (nz, 1))):
+            q = points[:, axis] * inv
+            q -= np.float32(self.origin_index[axis])
+            if clamp:
+                np.fmax(q, np.float32(-1.0), out=q)  # fmax/fmin turn NaN into the bound
+                np.fmin(q, np.float32(n), out=q)
+            np.floor(q, out=q)
+            i = q.astype(index)
+            ok = i.view(unsigned) < unsigned(n)  # -1 wraps round to the largest value
+            if flat is None:
+                flat, inside = i * index(step), ok
+                continue
+            if step != 1:
+                i *= index(step)
+            flat += i
+            inside &= ok
+        flat[~inside] = outside
         return flat
 
     def integrate(self, obs: Observation, stamp_s: float) -> None:
@@ -107,35 +130,39 @@ class FusedMap:
         never clears what it also sees as solid, and a voxel crossed by many rays moves once."""
         c = self.config
         evidence = self._evidence
-        # Later writes win: the order of the clouds is the order of precedence.
+        # Later writes win: the order of the clouds is the order of precedence. Points outside
+        # the grid all write one spare byte past its end, cleared again before the scan.
+        spare = self.cells[..., 0].size
         for code, cloud in enumerate(
             (obs.free_points, obs.virtual_soft, obs.virtual_hard, obs.depth_points), start=1
         ):
-            flat = self.flat_index(cloud)
-            evidence[flat[flat >= 0]] = code
+            if len(cloud) and self.origin_index is not None:
+                evidence[self._cell_index(cloud, spare, clamp=False)] = code
+        evidence[spare] = 0
         touched = _nonzero_bytes(evidence)  # unique and sorted: the updates below run in order
-        # Log-odds change (hard, soft) per evidence code 0..4.
+        codes = evidence[touched]
+        evidence[touched] = 0
+        # Change of each cell (hard log-odds, soft log-odds, last seen) per evidence code 0..4.
         table = np.array(
             [
-                [0.0, 0.0],
-                [-c.log_odds_miss, -c.log_odds_miss],
-                [0.0, c.log_odds_hit * c.weight_soft],
-                [c.log_odds_hit * c.weight_virtual, 0.0],
-                [c.log_odds_hit * c.weight_depth, 0.0],
+                [0.0, 0.0, 0.0],
+                [-c.log_odds_miss, -c.log_odds_miss, 0.0],
+                [0.0, c.log_odds_hit * c.weight_soft, 0.0],
+                [c.log_odds_hit * c.weight_virtual, 0.0, 0.0],
+                [c.log_odds_hit * c.weight_depth, 0.0, 0.0],
             ],
             dtype=np.float32,
         )
         cells = self.cells.reshape(-1, 3)
         current = np.take(cells, touched, axis=0)
-        np.clip(
-            current[:, :2] + table[evidence[touched]],
-            c.log_odds_min,
-            c.log_odds_max,
-            out=current[:, :2],
-        )
+        # Whole contiguous rows: strided column updates and np.clip are several times slower.
+        current += np.take(table, codes, axis=0)
+        np.minimum(current, np.float32([c.log_odds_max, c.log_odds_max, np.inf]), out=current)
+        np.maximum(current, np.float32([c.log_odds_min, c.log_odds_min, -np.inf]), out=current)
         current[:, 2] = stamp_s
-        cells[touched] = current
-        evidence[touched] = 0
+        # Whole 12-byte cells scatter about twice as fast as rows of three floats.
+        cell = np.dtype((np.void, cells.itemsize * 3))
+        cells.view(cell).reshape(-1)[touched] = current.view(cell).reshape(-1)
         self.decay(stamp_s)
 
     def decay(self, now_s: float) -> None:
@@ -145,8 +172,13 @@ class FusedMap:
         if not np.isfinite(c.decay_s) or now_s - self._last_decay_s < c.decay_s / 10:
             return
         self._last_decay_s = now_s
-        stale = self.last_seen < np.float32(now_s - c.decay_s)
-        self.cells[stale] = UNKNOWN
+        # Only cells seen once and not since: rewriting the never-seen majority cost ~35 ms.
+        last_seen = self.last_seen
+        stale = last_seen < np.float32(now_s - c.decay_s)
+        stale &= last_seen > NEVER
+        cells = self.cells.reshape(-1, 3)
+        cell = np.dtype((np.void, cells.itemsize * 3))
+        cells.view(cell).reshape(-1)[np.flatnonzero(stale)] = UNKNOWN.view(cell)[0]
 
     def window(self, lo: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Occupancy of world voxels [lo, lo + size): (hard, soft, observed), bool (nx, ny, nz).
@@ -161,7 +193,10 @@ class FusedMap:
 
 def _nonzero_bytes(codes: np.ndarray) -> np.ndarray:
     """Sorted indices of the non-zero entries of a uint8 array whose length is a multiple of 8:
-    scans it as 64-bit words first, about 8x faster than np.flatnonzero on a sparse array."""
+    scans it as 64-bit words first, several times faster than np.flatnonzero on a sparse array."""
     words = np.flatnonzero(codes.view(np.uint64))
-    offsets = np.nonzero(codes.reshape(-1, 8)[words])
-    return words[offsets[0]] * 8 + offsets[1]
+    within = np.flatnonzero(codes.reshape(-1, 8)[words])  # 1-D: much cheaper than 2-D nonzero
+    index = np.take(words, within >> 3)
+    index <<= 3
+    index |= within & 7
+    return index

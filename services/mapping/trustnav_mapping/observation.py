@@ -8,6 +8,7 @@ given) may carve free space, so an unreliable reading never clears an obstacle.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +20,6 @@ from trustnav_mapping.projection import (
     check_intrinsics,
     check_pose,
     subsample,
-    world_rays,
 )
 
 
@@ -49,7 +49,8 @@ def reliability_as_float(reliability: np.ndarray, shape: tuple[int, int]) -> np.
     if not np.issubdtype(m.dtype, np.floating):
         raise ValueError(f"reliability must be uint8 or float, got dtype {m.dtype}")
     m = m.astype(np.float32, copy=False)
-    if not np.all(np.isfinite(m)) or m.min(initial=0.0) < 0.0 or m.max(initial=0.0) > 1.0:
+    # min and max are NaN when any entry is: the comparisons then fail too (two passes, not three).
+    if m.size and not (m.min() >= 0.0 and m.max() <= 1.0):
         raise ValueError("reliability must be finite and within [0, 1]")
     return m
 
@@ -87,7 +88,6 @@ def observe(
     stride = config.stride_for(intrinsics[0], intrinsics[1])
     base = max(1, stride // 2)
     d = subsample(depth, base).astype(np.float32)
-    rays = world_rays(intrinsics, depth.shape, T[:3, :3], base)
     origin = T[:3, 3].astype(np.float32)
     with np.errstate(invalid="ignore"):
         finite = np.isfinite(d) & (d > 0) & (d <= config.max_depth_m)
@@ -104,17 +104,28 @@ def observe(
 
     depths = config.virtual_depths()
     strides = ray_strides(config, depths, min(intrinsics[0], intrinsics[1]), base)
-    free = np.zeros((0, 3), dtype=np.float32)
+    samples = ray_samples(
+        intrinsics, d.shape, base, tuple(depths.tolist()), tuple(strides.tolist())
+    )
+    rotation = np.ascontiguousarray(T[:3, :3].T, dtype=np.float32)
+    virtual_hard = virtual_soft = free = np.zeros((0, 3), dtype=np.float32)
+    if m is not None:
+        code = np.take(
+            (hard.view(np.uint8) | (soft.view(np.uint8) << 1)).reshape(-1), samples.pixel
+        )
+        virtual_hard = samples.points(np.flatnonzero(code == 1), rotation, origin)
+        virtual_soft = samples.points(np.flatnonzero(code == 2), rotation, origin)
     if clear_free_space:
-        carve = reliable & finite
         # Carve up to a margin short of the surface, or to far_m for longer readings.
-        limit = np.where(carve, np.minimum(d - config.surface_margin_m, config.far_m), -np.inf)
-        free = _along_rays(rays, carve, depths, strides, origin, limit.astype(np.float32))
+        limit = np.minimum(d - np.float32(config.surface_margin_m), np.float32(config.far_m))
+        limit[~(reliable & finite)] = -np.inf
+        carved = samples.depth <= np.take(limit.reshape(-1), samples.pixel)
+        free = samples.points(np.flatnonzero(carved), rotation, origin)
     return Observation(
         camera_position=origin,
         depth_points=depth_points,
-        virtual_hard=_along_rays(rays, hard, depths, strides, origin),
-        virtual_soft=_along_rays(rays, soft, depths, strides, origin),
+        virtual_hard=virtual_hard,
+        virtual_soft=virtual_soft,
         free_points=free,
         pixel_counts={
             "hard": int(hard.sum()),
@@ -134,29 +145,61 @@ def ray_strides(
     return np.maximum(1, pixels // base).astype(np.int64)
 
 
-def _along_rays(
-    rays: np.ndarray,
-    select: np.ndarray,
-    depths: np.ndarray,
-    strides: np.ndarray,
-    origin: np.ndarray,
-    limit: np.ndarray | None = None,
-) -> np.ndarray:
-    """World points at each depth t along the rays (h, w, 3) of the selected pixels (h, w), thinned
-    to the stride of that depth; with ``limit`` (h, w) only where t <= limit. float32 (N, 3)."""
-    chunks = []
-    if select.any():
-        for s in np.unique(strides):
-            t = depths[strides == s]
-            mask = subsample(select, int(s))
-            r = subsample(rays, int(s))[mask]
-            if limit is None:
-                chunks.append((r[:, None, :] * t[None, :, None]).reshape(-1, 3))
-                continue
-            ray_index, depth_index = np.nonzero(
-                t[None, :] <= subsample(limit, int(s))[mask][:, None]
-            )
-            chunks.append(r[ray_index] * t[depth_index][:, None])
-    if not chunks:
-        return np.zeros((0, 3), dtype=np.float32)
-    return np.concatenate(chunks) + origin
+@dataclass(frozen=True)
+class RaySamples:
+    """Where points along rays go (virtual obstacles, free space), for one camera geometry: sample
+    j lies on the ray of base-grid pixel ``pixel[j]`` (flat index) at z-depth ``depth[j]``, at
+    ``offset[j]`` in the camera frame [m]. Read-only: cached and shared between frames."""
+
+    pixel: np.ndarray  # intp (N,)
+    depth: np.ndarray  # float32 (N,)
+    offset: np.ndarray  # float32 (N, 3)
+
+    def points(self, index: np.ndarray, rotation_t: np.ndarray, origin: np.ndarray) -> np.ndarray:
+        """World points float32 (n, 3) of the samples ``index``; rotation_t: R_world_camera
+        transposed (float32 3x3), origin: the camera position."""
+        points = np.take(self.offset, index, axis=0) @ rotation_t
+        points += origin
+        return points
+
+
+@functools.lru_cache(maxsize=8)
+def ray_samples(
+    intrinsics: Intrinsics,
+    shape: tuple[int, int],
+    base: int,
+    depths: tuple[float, ...],
+    strides: tuple[int, ...],
+) -> RaySamples:
+    """The samples of every ray of the base grid (shape, each pixel standing for base x base
+    pixels of the image) at each depth, the rays at depth depths[i] thinned to every strides[i]-th
+    of the grid in both directions (as subsample does). Built once per camera: a frame then only
+    selects samples and rotates them, with no loop over depths."""
+    fx, fy, cx, cy = (np.float32(v) for v in intrinsics)
+    height, width = shape
+    depth = np.asarray(depths, dtype=np.float32)
+    stride = np.asarray(strides, dtype=np.int64)
+    pixels, sample_depths, offsets = [], [], []
+    for s in np.unique(stride):
+        t = depth[stride == s]
+        rows = np.arange(int(s) // 2, height, int(s))
+        cols = np.arange(int(s) // 2, width, int(s))
+        # The image pixel at the centre of each base cell, as subsample(image, base) picks it.
+        first = np.float32(base // 2)
+        x = (first + np.float32(base) * cols.astype(np.float32) - cx) / fx
+        y = (first + np.float32(base) * rows.astype(np.float32) - cy) / fy
+        ray = np.empty((len(rows), len(cols), 3), dtype=np.float32)
+        ray[..., 0], ray[..., 1], ray[..., 2] = x[None, :], y[:, None], 1.0
+        ray = ray.reshape(-1, 3)
+        pixel = (rows[:, None] * width + cols[None, :]).reshape(-1)
+        pixels.append(np.repeat(pixel, len(t)))
+        sample_depths.append(np.tile(t, len(pixel)))
+        offsets.append((ray[:, None, :] * t[None, :, None]).reshape(-1, 3))
+    samples = RaySamples(
+        pixel=np.concatenate(pixels).astype(np.intp),
+        depth=np.concatenate(sample_depths),
+        offset=np.concatenate(offsets),
+    )
+    for array in (samples.pixel, samples.depth, samples.offset):
+        array.flags.writeable = False
+    return samples
