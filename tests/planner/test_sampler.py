@@ -88,7 +88,10 @@ def test_guidance_lowers_obstacle_cost_through_a_wall(representation: str) -> No
     plain, guided = results[False], results[True]
     assert plain.candidates.shape == (6, H, 3)
     assert float(plain.costs.obs.mean()) > 1.0  # the straight line goes through the wall
-    assert float(guided.costs.obs.mean()) < 0.6 * float(plain.costs.obs.mean())
+    # The wall spans y and z: only pulling the line back lowers the cost. A delta step moves the
+    # whole tail of the line, so its cap on the waypoints' displacement binds harder than ego's.
+    ratio = {"ego": 0.6, "delta": 0.85}[representation]
+    assert float(guided.costs.obs.mean()) < ratio * float(plain.costs.obs.mean())
     assert guided.best == int(torch.argmin(guided.costs.total))
 
 
@@ -117,3 +120,18 @@ def test_config_validation() -> None:
         SamplerConfig(anisotropy=(1.0, -1.0, 1.0))
     with pytest.raises(ValueError, match="beta_schedule"):
         NoiseScheduleConfig(beta_schedule="cosine")
+
+
+@pytest.mark.parametrize("representation", ["ego", "delta"])
+def test_one_guidance_step_moves_no_waypoint_further_than_the_cap(representation: str) -> None:
+    sampler = _sampler(representation, guidance=True, max_guidance_step_m=0.3)
+    sampler.config.costs = CostConfig(w_goal=4.0)
+    line = _straight_line()
+    x0_hat = sampler.normalizer.encode(line)[None]
+    far_goal = torch.tensor([4.0, 3.0, 0.0])  # 3 m to the side of where the line ends
+    step = sampler._guidance_step(x0_hat, far_goal, CostInputs(frame=EgoFrame((0, 0, 0), 0.0)))
+    moved = sampler.normalizer.decode(x0_hat - step) - sampler.normalizer.decode(x0_hat)
+    assert float(moved.norm(dim=-1).max()) == pytest.approx(0.3, abs=1e-4)
+    # towards the goal: the end point's lateral offset shrinks, it does not overshoot
+    end = sampler.normalizer.decode(x0_hat - step)[0, -1]
+    assert 0.0 < float(end[1]) <= 0.3 + 1e-4

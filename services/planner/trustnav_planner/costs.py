@@ -26,7 +26,11 @@ class CostConfig:
     obs_epsilon_m: float = 0.5  # eta_obs: CHOMP activation distance on the hard layer
     perc_epsilon_m: float = 1.0  # eta_perc > eta_obs: activation distance on the soft layer
     w_obs: float = 1.0
-    w_goal: float = 0.05
+    # C_goal acts on the last waypoint only; at 0.05 guidance left plans ~1 m short of the goal.
+    # Swept on the val split (150 samples, 8 steps): 0.05 / 2 / 4 -> 0.96 / 0.56 / 0.52 m with
+    # violations 1.8 / 1.2 / 1.1 %; the expert, planned on the true map, ends 0.61 m from the
+    # goal (some goals lie beyond the horizon's reach).
+    w_goal: float = 4.0
     w_perc: float = 0.3  # "weaker" than the obstacle cost
 
     def __post_init__(self) -> None:

@@ -71,7 +71,10 @@ class SamplerConfig:
     """How candidates are drawn and steered."""
 
     num_candidates: int = 16  # K
-    steps: int = 10  # DDIM steps of a plan from noise (the "default" setting)
+    # DDIM steps of a plan from noise (the "default" setting). 8 scored as 10 on the val split
+    # (w_goal 4, 150 samples: goal 0.52 vs 0.50 m, violation 1.1 vs 1.2 %) in four fifths of the
+    # time.
+    steps: int = 8
     fast_steps: int = 4  # DDIM steps of a fast plan
     warm_start_strength: float = 0.5  # share of the noise schedule a warm start is re-noised to
     eta: float = 0.0  # DDIM stochasticity (1.0 ~ the paper's DDPM reverse step)
@@ -322,9 +325,16 @@ class GuidedSampler:
                 positions, goal, cost_inputs.frame, cfg.costs, cost_inputs.hard, cost_inputs.soft
             )
             (grad,) = torch.autograd.grad(terms.total.sum(), positions)
-        grad = positions_grad_to_state_grad(grad, self.normalizer.representation)
+        representation = self.normalizer.representation
+        grad = positions_grad_to_state_grad(grad, representation)
         step_m = cfg.guidance_scale * self._anisotropy * grad
-        norm = step_m.norm(dim=-1, keepdim=True)
+        if representation == "ego":
+            norm = step_m.norm(dim=-1, keepdim=True)
+        else:
+            # A delta step moves every later waypoint: through the cumsum the last one moves by the
+            # sum of all H steps, so the cap applies to the waypoints' displacement (per candidate),
+            # else a goal gradient that reaches every delta flings the end point H times too far.
+            norm = torch.cumsum(step_m, dim=-2).norm(dim=-1).amax(dim=-1)[..., None, None]
         step_m = step_m * torch.clamp(cfg.max_guidance_step_m / norm.clamp_min(1e-12), max=1.0)
         return step_m * self._to_normalized
 
