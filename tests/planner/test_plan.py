@@ -10,6 +10,8 @@ from trustnav_planner.plan import (
     PlanningError,
     choose_candidate,
     shift_plan,
+    terminal_approach,
+    within_limits,
 )
 from trustnav_planner.sampler import SamplerConfig
 from trustnav_schemas.messages import Goal, Trajectory
@@ -24,8 +26,13 @@ GOAL = goal()
 
 @pytest.fixture
 def planner() -> Planner:
+    # The untrained tiny denoiser's samples are rough: vehicle limits off, so that only the
+    # inputs decide whether a plan is degraded (test_limits_... checks the limits).
     config = PlannerConfig(
-        sampler=SamplerConfig(num_candidates=4, steps=3, fast_steps=2, backend="eager"), seed=0
+        sampler=SamplerConfig(num_candidates=4, steps=3, fast_steps=2, backend="eager"),
+        seed=0,
+        max_speed_mps=1e3,
+        max_accel_mps2=1e6,
     )
     return Planner(tiny_checkpoint(), config, planner_id="p1")
 
@@ -78,6 +85,61 @@ def test_the_cheapest_clear_candidate_is_chosen() -> None:
     assert choose_candidate(costs, np.array([0.2, -0.1, 0.3, 0.05])) == 3
     # none is clear: the cheapest, which the safety check then reports
     assert choose_candidate(costs, np.array([-0.2, -0.1, -0.3, -0.05])) == 1
+    # a margin beyond the radius is preferred; without one that keeps it, the radius suffices
+    assert choose_candidate(costs, np.array([0.2, 0.3, 0.3, 0.05]), margin_m=0.1) == 1
+    assert choose_candidate(costs, np.array([0.2, -0.1, 0.3, 0.05]), margin_m=0.1) == 0
+    assert choose_candidate(costs, np.array([0.05, -0.1, 0.02, 0.04]), margin_m=0.1) == 3
+
+
+def test_flyable_candidates_come_first_and_an_unflyable_plan_is_reported() -> None:
+    costs = np.array([1.0, 0.5, 2.0])
+    clear = np.array([0.3, 0.3, 0.3])
+    assert choose_candidate(costs, clear, 0.1, np.array([True, False, True])) == 0
+    # none flyable: the cheapest clear one, flagged by the planner
+    assert choose_candidate(costs, clear, 0.1, np.array([False, False, False])) == 1
+    # a colliding flyable candidate is not preferred to a clear unflyable one
+    assert (
+        choose_candidate(costs, np.array([-0.1, 0.3, -0.2]), 0.1, np.array([True, False, True]))
+        == 1
+    )
+    line = np.linspace([0.0, 0.0, 0.0], [3.1, 0.0, 0.0], 32)[None]  # 1 m/s
+    assert within_limits(line, 0.1, 3.0, 6.0).tolist() == [True]
+    assert within_limits(line * 4, 0.1, 3.0, 6.0).tolist() == [False]  # 4 m/s
+    strict = Planner(
+        tiny_checkpoint(),
+        PlannerConfig(
+            sampler=SamplerConfig(num_candidates=2, steps=2, backend="eager"),
+            seed=0,
+            max_speed_mps=1e-3,
+        ),
+    )
+    traj = strict.plan(_state(), GOAL, _esdf(), _reliability(), now_ns=NOW)
+    assert traj.degraded and any("gateway will refuse" in w for w in traj.warnings)
+
+
+def test_terminal_approach_comes_to_rest_on_the_goal() -> None:
+    start, v0, goal_xyz = (
+        np.array([0.0, 0.0, 1.5]),
+        np.array([0.5, 0.2, 0.0]),
+        np.array([1.0, 0.5, 1.5]),
+    )
+    path = terminal_approach(start, v0, goal_xyz, horizon=32, dt_s=0.1, speed_mps=0.6)
+    assert path.shape == (32, 3)
+    np.testing.assert_allclose(path[0], start)
+    np.testing.assert_allclose((path[1] - path[0]) / 0.1, v0, atol=0.05)  # leaves at v0
+    np.testing.assert_allclose(path[-1], goal_xyz, atol=1e-9)  # at rest on the goal
+    np.testing.assert_allclose(path[-3:], np.repeat(goal_xyz[None], 3, 0), atol=1e-9)
+    # a goal beyond the horizon's reach is approached but not reached
+    far = terminal_approach(start, np.zeros(3), np.array([9.0, 0.0, 1.5]), 32, 0.1, 0.6)
+    assert 0 < far[-1, 0] <= 9.0
+
+
+def test_a_near_goal_gets_the_terminal_candidate(planner: Planner) -> None:
+    near = Goal(stamp_ns=NOW, goal_id=9, position=(1.8, 2.3, 1.5))  # 0.85 m from the vehicle
+    traj = planner.plan(_state(), near, _esdf(), _reliability(), now_ns=NOW)
+    assert traj.candidates.shape == (5, H, 3)  # K = 4 sampled + the approach
+    far = planner.plan(_state(), GOAL, _esdf(), _reliability(), now_ns=NOW)
+    assert far.candidates.shape == (4, H, 3)
 
 
 def test_far_goal_is_clipped_to_a_subgoal(planner: Planner) -> None:

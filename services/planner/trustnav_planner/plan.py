@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from trustnav_planner.checkpoint import PlannerCheckpoint
-from trustnav_planner.costs import EgoFrame, EsdfGrid, sanitize_layer
+from trustnav_planner.costs import CostTerms, EgoFrame, EsdfGrid, sanitize_layer, trajectory_costs
 from trustnav_planner.sampler import Conditioning, CostInputs, GuidedSampler, SamplerConfig
 from trustnav_schemas.concepts import TAU_SOFT
 from trustnav_schemas.messages import EsdfMap, Goal, ReliabilityMap, Trajectory, VehicleState
@@ -48,6 +48,18 @@ class PlannerConfig:
     # (0: publish the raw sample). Sampled waypoints carry residual denoising noise that second
     # differences amplify by 1/dt^2 into accelerations no vehicle flies; the fit keeps the shape.
     smoothing: float = 20.0
+    # Within this distance of the goal [m] a minimum-jerk approach that comes to rest on the goal
+    # joins the K candidates, scored on the same costs (0: off). The denoiser learned from goals
+    # 2-6 m away and overshoots a goal closer than that; the vehicle then circles it.
+    terminal_approach_m: float = 1.5
+    terminal_speed_mps: float = 0.6  # average speed of that approach
+    # Candidates that keep this much beyond the vehicle radius from hard obstacles [m] are
+    # preferred to those that only just keep the radius (ESDF voxels and tracking are not exact).
+    clearance_margin_m: float = 0.1
+    # What the vehicle can fly: the gateway refuses plans beyond its limits (keep these equal to
+    # the gateway's max_speed_mps / max_accel_mps2), so candidates beyond them are not chosen.
+    max_speed_mps: float = 3.0
+    max_accel_mps2: float = 6.0
 
     def __post_init__(self) -> None:
         if isinstance(self.sampler, dict):
@@ -64,6 +76,17 @@ class PlannerConfig:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
         if not (math.isfinite(self.smoothing) and self.smoothing >= 0):
             raise ValueError(f"smoothing must be finite and >= 0, got {self.smoothing}")
+        for name in ("terminal_approach_m", "clearance_margin_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        for name in ("max_speed_mps", "max_accel_mps2"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {getattr(self, name)}")
+        if not (math.isfinite(self.terminal_speed_mps) and self.terminal_speed_mps > 0):
+            raise ValueError(
+                f"terminal_speed_mps must be finite and > 0, got {self.terminal_speed_mps}"
+            )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -89,15 +112,17 @@ def shift_plan(
 def smooth_trajectory(
     points: np.ndarray, start: np.ndarray, v0: np.ndarray, dt_s: float, weight: float
 ) -> np.ndarray:
-    """Minimum-acceleration fit of (H, 3) waypoints: argmin_p ||p - points||^2 + weight ||D2 p||^2,
-    with p_0 pinned to the vehicle's ``start`` and p_1 - p_0 drawn to v0 * dt (the plan must
-    start where and how the vehicle is). A linear solve of H unknowns per axis."""
-    h = len(points)
+    """Minimum-acceleration fit of (..., H, 3) waypoints: argmin_p ||p - points||^2 +
+    weight ||D2 p||^2, with p_0 pinned to the vehicle's ``start`` and p_1 - p_0 drawn to v0 * dt
+    (the plan must start where and how the vehicle is). One linear solve of H unknowns for every
+    trajectory and axis at once."""
+    points = np.asarray(points, dtype=np.float64)
+    h = points.shape[-2]
     second = np.zeros((h - 2, h))
     for i in range(h - 2):
         second[i, i : i + 3] = (1.0, -2.0, 1.0)
     lhs = np.eye(h) + weight * second.T @ second
-    rhs = np.asarray(points, dtype=np.float64).copy()
+    rhs = points.copy()
     # Start velocity: a weighted row (p_1 - p_0 = v0 dt), as strong as the smoothing.
     first = np.zeros(h)
     first[0], first[1] = -1.0, 1.0
@@ -105,8 +130,38 @@ def smooth_trajectory(
     rhs += weight * np.outer(first, np.asarray(v0, dtype=np.float64) * dt_s)
     lhs[0] = 0.0
     lhs[0, 0] = 1.0
-    rhs[0] = start
-    return np.linalg.solve(lhs, rhs)
+    rhs[..., 0, :] = start
+    lead = rhs.shape[:-2]
+    columns = np.moveaxis(rhs.reshape(-1, h, 3), 1, 0).reshape(h, -1)  # (H, N * 3)
+    solved = np.linalg.solve(lhs, columns).reshape(h, -1, 3)
+    return np.moveaxis(solved, 0, 1).reshape(*lead, h, 3)
+
+
+def within_limits(
+    trajectories: np.ndarray, dt_s: float, max_speed_mps: float, max_accel_mps2: float
+) -> np.ndarray:
+    """bool (K,): which (K, H, 3) waypoint sequences keep every finite-difference speed and
+    acceleration within the limits."""
+    p = np.asarray(trajectories, dtype=np.float64)
+    speed = np.linalg.norm(np.diff(p, axis=-2), axis=-1).max(axis=-1) / dt_s
+    accel = np.linalg.norm(np.diff(p, 2, axis=-2), axis=-1).max(axis=-1) / dt_s**2
+    return (speed <= max_speed_mps) & (accel <= max_accel_mps2)
+
+
+def terminal_approach(
+    start: np.ndarray, v0: np.ndarray, goal: np.ndarray, horizon: int, dt_s: float, speed_mps: float
+) -> np.ndarray:
+    """(H, 3) waypoints at t = i dt: a minimum-jerk (quintic) path from ``start`` at velocity ``v0``
+    (zero acceleration) to rest on ``goal``, then holding there. Its duration is the distance at
+    ``speed_mps``, at least 1 s and at most the horizon."""
+    start, v0, goal = (np.asarray(v, dtype=np.float64) for v in (start, v0, goal))
+    delta = goal - start
+    duration = float(np.clip(np.linalg.norm(delta) / speed_mps, 1.0, (horizon - 1) * dt_s))
+    tau = np.minimum(np.arange(horizon) * dt_s, duration)[:, None]
+    a3 = (20 * delta - 12 * v0 * duration) / (2 * duration**3)
+    a4 = (-30 * delta + 16 * v0 * duration) / (2 * duration**4)
+    a5 = (12 * delta - 6 * v0 * duration) / (2 * duration**5)
+    return start + v0 * tau + a3 * tau**3 + a4 * tau**4 + a5 * tau**5
 
 
 class Planner:
@@ -209,30 +264,52 @@ class Planner:
         if not np.isfinite(candidates_ego).all():
             raise PlanningError("the sampler produced non-finite waypoints (corrupted checkpoint?)")
         candidates = frame.to_world(candidates_ego).astype(np.float32)
-        clearances = self._clearances(candidates, cost_inputs)
-        chosen = choose_candidate(result.costs.total.numpy(), clearances)
-        waypoints = candidates[chosen]
+        start_position = np.asarray(state.pose.position, dtype=np.float64)
+        start_velocity = np.asarray(state.velocity, dtype=np.float64)
         if cfg.smoothing > 0:
-            smoothed = smooth_trajectory(
-                waypoints,
-                np.asarray(state.pose.position),
-                np.asarray(state.velocity),
-                self.dt_s,
-                cfg.smoothing,
+            # Every candidate is fitted and then judged as fitted (clearance, limits): a raw
+            # sample is never flyable, and a fit that cuts a corner is caught by its clearance.
+            candidates = smooth_trajectory(
+                candidates, start_position, start_velocity, self.dt_s, cfg.smoothing
             ).astype(np.float32)
-            # The fit may cut a corner the sample went around: then the raw sample is flown.
-            smoothed_clearance = self._clearances(smoothed[None], cost_inputs)
-            if (
-                smoothed_clearance is None
-                or smoothed_clearance[0] >= 0
-                or smoothed_clearance[0] >= clearances[chosen]
-            ):
-                waypoints = smoothed
-                candidates = candidates.copy()
-                candidates[chosen] = waypoints
+        costs = result.costs
+        if 0 < distance <= cfg.terminal_approach_m:
+            approach = terminal_approach(
+                start_position,
+                start_velocity,
+                np.asarray(goal.position),
+                self.horizon,
+                self.dt_s,
+                cfg.terminal_speed_mps,
+            )
+            approach_ego = torch.from_numpy(frame.to_ego(approach).astype(np.float32))[None]
+            approach_costs = trajectory_costs(
+                approach_ego,
+                cond.goal,
+                frame,
+                cfg.sampler.costs,
+                cost_inputs.hard,
+                cost_inputs.soft,
+            )
+            candidates = np.concatenate([candidates, approach[None].astype(np.float32)])
+            costs = CostTerms(
+                *(
+                    torch.cat([getattr(costs, n), getattr(approach_costs, n)])
+                    for n in ("obs", "goal", "perc", "total")
+                )
+            )
+        clearances = self._clearances(candidates, cost_inputs)
+        flyable = within_limits(candidates, self.dt_s, cfg.max_speed_mps, cfg.max_accel_mps2)
+        chosen = choose_candidate(costs.total.numpy(), clearances, cfg.clearance_margin_m, flyable)
+        waypoints = candidates[chosen]
+        if not flyable[chosen]:
+            warnings.append(
+                f"no candidate keeps within {cfg.max_speed_mps} m/s and {cfg.max_accel_mps2} m/s^2: "
+                "the gateway will refuse this plan"
+            )
         warnings += self._safety_warnings(waypoints, cost_inputs)
         velocities = np.gradient(waypoints, self.dt_s, axis=0).astype(np.float32)
-        terms = result.costs.row(chosen)
+        terms = costs.row(chosen)
         terms.update(subgoal_distance_m=float(np.linalg.norm(goal_ego)), goal_distance_m=distance)
         return Trajectory(
             stamp_ns=state.stamp_ns,
@@ -242,7 +319,7 @@ class Planner:
             waypoints=waypoints,
             velocities=velocities,
             candidates=candidates,
-            candidate_costs=result.costs.total.numpy().astype(np.float32),
+            candidate_costs=costs.total.numpy().astype(np.float32),
             chosen=chosen,
             cost_terms=terms,
             inputs=inputs,
@@ -350,14 +427,23 @@ class Planner:
         return warnings
 
 
-def choose_candidate(total_costs: np.ndarray, clearances: np.ndarray | None) -> int:
-    """The cheapest candidate that keeps the vehicle radius clear of every hard obstacle; the
-    cheapest overall (reported as degraded by the safety check) when none does. The cost alone
-    can prefer a colliding candidate: a far goal's quadratic cost outweighs a few waypoints of
-    CHOMP cost."""
+def choose_candidate(
+    total_costs: np.ndarray,
+    clearances: np.ndarray | None,
+    margin_m: float = 0.0,
+    flyable: np.ndarray | None = None,
+) -> int:
+    """The cheapest candidate of the first non-empty tier: flyable and ``margin_m`` beyond the
+    vehicle radius clear of every hard obstacle; flyable and the radius clear; the radius clear;
+    else the cheapest overall (which the safety check reports as degraded). The cost alone can
+    prefer a colliding candidate: a far goal's quadratic cost outweighs a few waypoints of CHOMP
+    cost. flyable: bool (K,) within the vehicle's limits (None: all are)."""
     order = np.argsort(np.asarray(total_costs), kind="stable")
-    if clearances is not None:
+    n = len(order)
+    clear = np.full(n, np.inf) if clearances is None else np.asarray(clearances)
+    fly = np.ones(n, bool) if flyable is None else np.asarray(flyable, bool)
+    for tier in (fly & (clear >= margin_m), fly & (clear >= 0), clear >= 0):
         for k in order:
-            if clearances[k] >= 0:
+            if tier[k]:
                 return int(k)
     return int(order[0])
