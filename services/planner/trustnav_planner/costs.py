@@ -145,6 +145,7 @@ class EsdfGrid:
             raise ValueError(f"{name}: origin must be a finite 3-vector, got {origin}")
         free = float(distance.max()) if free_distance_m is None else float(free_distance_m)
         self.name = name
+        self.distance = distance  # (X, Y, Z) [m], finite
         self.shape = distance.shape
         self.resolution_m = float(resolution_m)
         self.origin = origin

@@ -16,6 +16,7 @@ import torch
 
 from trustnav_planner.checkpoint import PlannerCheckpoint
 from trustnav_planner.costs import CostTerms, EgoFrame, EsdfGrid, sanitize_layer, trajectory_costs
+from trustnav_planner.route import route_subgoal
 from trustnav_planner.sampler import Conditioning, CostInputs, GuidedSampler, SamplerConfig
 from trustnav_schemas.concepts import TAU_SOFT
 from trustnav_schemas.messages import EsdfMap, Goal, ReliabilityMap, Trajectory, VehicleState
@@ -60,6 +61,12 @@ class PlannerConfig:
     # the gateway's max_speed_mps / max_accel_mps2), so candidates beyond them are not chosen.
     max_speed_mps: float = 3.0
     max_accel_mps2: float = 6.0
+    # Sub-goals along a route around the hard layer's obstacles (route.py) instead of along the
+    # straight line: a goal behind a wall or a glass partition is approached around it. Not the
+    # paper's planner, so off here and in `eval planner` (on single-frame maps, whose virtual
+    # obstacles hide most routes, it cost 0.3 m of goal distance on val); the service turns it on
+    # for its time-fused map.
+    route_subgoals: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.sampler, dict):
@@ -235,8 +242,25 @@ class Planner:
 
         cost_inputs, esdf_warnings = self._cost_inputs(esdf, frame, now_ns)
         warnings += esdf_warnings
+        route = None
         if esdf is not None:
             inputs["esdf"] = esdf.stamp_ns
+            if cfg.route_subgoals and cost_inputs.hard is not None:
+                route = route_subgoal(
+                    self._grids[1].distance,
+                    esdf.origin,
+                    esdf.resolution_m,
+                    np.asarray(state.pose.position, dtype=np.float64),
+                    np.asarray(goal.position, dtype=np.float64),
+                    cfg.sampler.costs.radius_m,
+                    min(cfg.max_subgoal_m, distance),
+                )
+        if route is not None and (route.detour or not route.reaches_goal):
+            goal_ego = np.asarray(frame.to_ego(route.subgoal))
+            if not route.reaches_goal:
+                warnings.append(
+                    "the known map holds no way to the goal: heading for the nearest reachable point"
+                )
         image_tokens, reliability_tokens, rel_warnings = self._tokens(reliability, now_ns)
         warnings += rel_warnings
         if reliability is not None:
@@ -311,6 +335,8 @@ class Planner:
         velocities = np.gradient(waypoints, self.dt_s, axis=0).astype(np.float32)
         terms = costs.row(chosen)
         terms.update(subgoal_distance_m=float(np.linalg.norm(goal_ego)), goal_distance_m=distance)
+        if route is not None:
+            terms["route_m"] = route.length_m
         return Trajectory(
             stamp_ns=state.stamp_ns,
             planner=self.planner_id,

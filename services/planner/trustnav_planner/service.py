@@ -41,7 +41,10 @@ class PlannerSettings(ServiceSettings):
         default=True,
         description="only the elected instance of a namespace publishes planner/trajectory",
     )
-    planner: PlannerConfig = Field(default_factory=PlannerConfig, description="the planning core")
+    planner: PlannerConfig = Field(
+        default_factory=lambda: PlannerConfig(route_subgoals=True),
+        description="the planning core (route sub-goals on: the service plans on the fused map)",
+    )
 
     @field_validator("checkpoint")
     @classmethod

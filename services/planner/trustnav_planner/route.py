@@ -1,0 +1,113 @@
+"""Sub-goals along a route through the known map, so that a far goal behind a wall (or a pane of
+glass the map marks) is approached around it instead of straight at it.
+
+The diffusion planner looks 3 s ahead and is steered towards one sub-goal; clipped along the
+straight line to a goal behind a large obstacle, that sub-goal lies inside the obstacle and every
+candidate heads into it. Here the sub-goal is taken along the cheapest route over the hard layer
+at the vehicle's altitude (a 2-D slice: indoor flight keeps its height), with unknown space free
+and the space beyond the local grid free. Pure numpy + scikit-image's minimum-cost-path search.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from skimage.graph import MCP_Geometric
+
+
+@dataclass(frozen=True)
+class Route:
+    """subgoal: world [m] (3,); length_m: route length from the vehicle to the route's end [m];
+    reaches_goal: whether the route ends at the goal or leaves the grid towards it (else it ends
+    at the reachable cell nearest the goal: the known map has no way there); detour: whether the
+    sub-goal differs from the straight-line one."""
+
+    subgoal: np.ndarray
+    length_m: float
+    reaches_goal: bool
+    detour: bool
+
+
+def route_subgoal(
+    hard: np.ndarray,
+    origin: tuple[float, float, float],
+    resolution_m: float,
+    start: np.ndarray,
+    goal: np.ndarray,
+    radius_m: float,
+    max_subgoal_m: float,
+    escape_m: float = 0.3,
+) -> Route | None:
+    """The point ``max_subgoal_m`` along the cheapest route from ``start`` to ``goal`` (world, [m])
+    around the hard layer's obstacles (signed distance (X, Y, Z) [m], voxel (i, j, k) centred at
+    origin + (i, j, k) * resolution_m), keeping ``radius_m`` clear, at the height of ``start``.
+
+    Cells within ``escape_m`` of the vehicle are passable, so a vehicle inside a virtual obstacle
+    can leave it. A goal outside the grid is reached through the grid's border: the route ends at
+    the cell minimising route length + straight distance to the goal. Returns None when the
+    vehicle is outside the grid (no map to route on)."""
+    hard = np.asarray(hard, dtype=np.float32)
+    origin_a = np.asarray(origin, dtype=np.float64)
+    start = np.asarray(start, dtype=np.float64)
+    goal = np.asarray(goal, dtype=np.float64)
+    index = np.rint((start - origin_a) / resolution_m).astype(int)
+    if np.any(index < 0) or np.any(index >= hard.shape):
+        return None
+    # Blocked where any voxel of the vehicle's height band is closer than its radius.
+    band = max(1, math.ceil(radius_m / resolution_m))
+    k0, k1 = max(0, index[2] - band), min(hard.shape[2], index[2] + band + 1)
+    with np.errstate(invalid="ignore"):
+        blocked = ~(np.nan_to_num(hard[:, :, k0:k1], nan=-1.0).min(axis=2) > radius_m)
+    nx, ny = blocked.shape
+    ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    centres = origin_a[:2] + np.stack([ii, jj], axis=-1) * resolution_m
+    blocked &= np.linalg.norm(centres - start[:2], axis=-1) > escape_m
+    costs = np.where(blocked, np.inf, 1.0)
+    mcp = MCP_Geometric(costs, fully_connected=True)
+    cumulative, _ = mcp.find_costs([(int(index[0]), int(index[1]))])
+    to_goal = np.linalg.norm(centres - goal[:2], axis=-1)
+    reachable = np.isfinite(cumulative)
+    goal_xy = np.rint((goal[:2] - origin_a[:2]) / resolution_m).astype(int)
+    goal_outside = bool(np.any(goal_xy < 0) or goal_xy[0] >= nx or goal_xy[1] >= ny)
+    border = np.zeros_like(reachable)
+    border[[0, -1], :] = True
+    border[:, [0, -1]] = True
+    if not goal_outside and reachable[goal_xy[0], goal_xy[1]]:
+        end, reaches_goal = (int(goal_xy[0]), int(goal_xy[1])), True
+    elif goal_outside and (reachable & border).any():
+        # Beyond the grid nothing is known: leave through the border cell with the shortest
+        # route + straight rest (the slight extra weight breaks the ties of a free straight line).
+        total = np.where(reachable & border, cumulative * resolution_m + to_goal * 1.001, np.inf)
+        end, reaches_goal = np.unravel_index(int(np.argmin(total)), total.shape), True
+    else:
+        # The known map has no way to the goal: go to the reachable cell nearest it and wait.
+        nearest = np.where(reachable, to_goal, np.inf)
+        end, reaches_goal = np.unravel_index(int(np.argmin(nearest)), nearest.shape), False
+    path = np.asarray(mcp.traceback(tuple(int(v) for v in end)), dtype=np.float64)
+    points = origin_a[:2] + path * resolution_m
+    points[0] = start[:2]
+    if reaches_goal:
+        points = np.vstack([points, goal[:2]])
+    steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(steps)])
+    length = float(arc[-1])
+    target = min(max_subgoal_m, length)
+    k = int(np.searchsorted(arc, target))
+    if k == 0:
+        xy = points[0]
+    elif k >= len(points):
+        xy = points[-1]
+    else:
+        w = (target - arc[k - 1]) / max(steps[k - 1], 1e-9)
+        xy = points[k - 1] + w * (points[k] - points[k - 1])
+    # The height: the goal's, reached in proportion to the way along the route.
+    share = target / length if length > 1e-9 else 1.0
+    z = start[2] + share * (goal[2] - start[2])
+    subgoal = np.array([xy[0], xy[1], z])
+    straight = goal - start
+    distance = float(np.linalg.norm(straight))
+    straight_sub = start + straight * min(1.0, max_subgoal_m / distance) if distance > 0 else goal
+    detour = bool(np.linalg.norm(subgoal - straight_sub) > 2 * resolution_m)
+    return Route(subgoal=subgoal, length_m=length, reaches_goal=reaches_goal, detour=detour)

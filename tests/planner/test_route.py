@@ -1,0 +1,57 @@
+"""Sub-goals along a route around the known obstacles."""
+
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+
+from trustnav_planner.route import route_subgoal
+
+RES = 0.1
+ORIGIN = (0.0, 0.0, 0.0)
+
+
+def _room(wall_x: float | None = None, gap: tuple[float, float] | None = None) -> np.ndarray:
+    """8 x 8 x 3 m, optionally a 0.3 m wall at x = wall_x with an opening over y in ``gap``:
+    the distance to the wall [m] per voxel (capped at 2 m), as the mapping's hard layer."""
+    solid = np.zeros((80, 80, 30), bool)
+    if wall_x is not None:
+        i = round(wall_x / RES)
+        solid[i - 1 : i + 2] = True
+        if gap is not None:
+            j0, j1 = (round(v / RES) for v in gap)
+            solid[i - 1 : i + 2, j0:j1] = False
+    if not solid.any():
+        return np.full(solid.shape, 2.0, np.float32)
+    return np.minimum(distance_transform_edt(~solid) * RES, 2.0).astype(np.float32)
+
+
+def test_open_space_keeps_the_straight_sub_goal() -> None:
+    start, goal = np.array([1.0, 4.0, 1.5]), np.array([7.0, 4.0, 1.5])
+    route = route_subgoal(_room(), ORIGIN, RES, start, goal, 0.3, 3.5)
+    assert route is not None and route.reaches_goal and not route.detour
+    np.testing.assert_allclose(route.subgoal, [4.5, 4.0, 1.5], atol=0.15)
+
+
+def test_a_wall_is_passed_through_its_opening() -> None:
+    start, goal = np.array([1.0, 2.0, 1.5]), np.array([7.0, 2.0, 1.5])
+    hard = _room(wall_x=4.0, gap=(6.0, 7.5))  # the opening is 4-5 m to the side
+    route = route_subgoal(hard, ORIGIN, RES, start, goal, 0.3, 3.5)
+    assert route.reaches_goal and route.detour
+    assert route.subgoal[1] > 3.0  # heads for the opening, not the wall ahead
+    assert route.length_m > 6.5  # longer than the straight 6 m
+
+
+def test_an_unreachable_goal_stops_at_the_nearest_reachable_cell() -> None:
+    start, goal = np.array([1.0, 2.0, 1.5]), np.array([7.0, 2.0, 1.5])
+    route = route_subgoal(_room(wall_x=4.0), ORIGIN, RES, start, goal, 0.3, 10.0)
+    assert not route.reaches_goal
+    assert route.subgoal[0] < 4.0 - 0.3  # in front of the wall, clear of it
+
+
+def test_beyond_the_grid_the_route_leaves_through_the_border_and_vehicle_can_escape() -> None:
+    start, goal = np.array([1.0, 4.0, 1.5]), np.array([20.0, 4.0, 1.5])
+    hard = _room()
+    hard[8:13, 38:43] = -0.1  # the vehicle sits inside a (virtual) obstacle
+    route = route_subgoal(hard, ORIGIN, RES, start, goal, 0.3, 3.5)
+    assert route.reaches_goal
+    np.testing.assert_allclose(route.subgoal[:2], [4.5, 4.0], atol=0.3)
+    assert route_subgoal(hard, ORIGIN, RES, np.array([-5.0, 0, 1.5]), goal, 0.3, 3.5) is None
