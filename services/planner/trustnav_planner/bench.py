@@ -122,7 +122,7 @@ def synthetic_scene(
 def run_bench(
     checkpoint_dir: Path | None = None,
     k: int = 16,
-    steps: int = 8,
+    steps: int = 7,
     fast_steps: int = 4,
     repeats: int = 20,
     warmup: int = 3,
@@ -241,7 +241,7 @@ def fast_sampling_quality(
     split: str = "test",
     n_samples: int = 20,
     k: int = 16,
-    steps: int = 8,
+    steps: int = 7,
     fast_steps: int = 4,
     threads: int = 1,
     radius_m: float = 0.3,

@@ -142,7 +142,7 @@ def bench(
     k: Annotated[int, typer.Option("--k", min=1, help="Candidates per plan.")] = 16,
     steps: Annotated[
         int, typer.Option("--steps", min=1, help="Guided DDIM steps of a default plan.")
-    ] = 8,
+    ] = 7,
     fast_steps: Annotated[
         int, typer.Option("--fast-steps", min=1, help="Steps of a warm-started replan.")
     ] = 4,
@@ -258,7 +258,7 @@ def evaluate(
     ] = None,
     split: Annotated[str, typer.Option("--split", help="Dataset split to score.")] = "test",
     k: Annotated[int, typer.Option("--k", min=1, help="Candidates per plan.")] = 16,
-    steps: Annotated[int, typer.Option("--steps", min=1, help="DDIM steps per plan.")] = 8,
+    steps: Annotated[int, typer.Option("--steps", min=1, help="DDIM steps per plan.")] = 7,
     threads: Annotated[int, typer.Option("--threads", min=1, help="torch intra-op threads.")] = 1,
     max_subgoal_m: Annotated[
         float,

@@ -27,7 +27,7 @@ class CostConfig:
     perc_epsilon_m: float = 1.0  # eta_perc > eta_obs: activation distance on the soft layer
     w_obs: float = 1.0
     # C_goal acts on the last waypoint only; at 0.05 guidance left plans ~1 m short of the goal.
-    # Swept on the val split (150 samples, 8 steps): 0.05 / 2 / 4 -> 0.96 / 0.56 / 0.52 m with
+    # Swept on the val split (150 samples, 8 steps, before the flyable choice): 0.05 / 2 / 4 -> 0.96 / 0.56 / 0.52 m with
     # violations 1.8 / 1.2 / 1.1 %; the expert, planned on the true map, ends 0.61 m from the
     # goal (some goals lie beyond the horizon's reach).
     w_goal: float = 4.0

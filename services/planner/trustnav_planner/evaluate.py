@@ -433,7 +433,7 @@ def run_evaluation(
     n_samples: int | None = None,
     split: str = "test",
     num_candidates: int = 16,
-    steps: int = 8,
+    steps: int = 7,
     threads: int = 1,
     max_subgoal_m: float = 10.0,
     progress: Callable[[int, int], None] | None = None,

@@ -71,10 +71,10 @@ class SamplerConfig:
     """How candidates are drawn and steered."""
 
     num_candidates: int = 16  # K
-    # DDIM steps of a plan from noise (the "default" setting). 8 scored as 10 on the val split
-    # (w_goal 4, 150 samples: goal 0.52 vs 0.50 m, violation 1.1 vs 1.2 %) in four fifths of the
-    # time.
-    steps: int = 8
+    # DDIM steps of a plan from noise (the "default" setting). On the val split (150 samples,
+    # shipped defaults otherwise) 8 / 7 / 6 steps scored goal 0.59 / 0.58 / 0.62 m, violation
+    # 1.0 / 1.0 / 0.8 % and 3 / 3 / 9 unflyable plans; 7 keeps a cold plan under 50 ms here.
+    steps: int = 7
     fast_steps: int = 4  # DDIM steps of a fast plan
     warm_start_strength: float = 0.5  # share of the noise schedule a warm start is re-noised to
     eta: float = 0.0  # DDIM stochasticity (1.0 ~ the paper's DDPM reverse step)
