@@ -40,11 +40,13 @@ def test_a_wall_is_passed_through_its_opening() -> None:
     assert route.length_m > 6.5  # longer than the straight 6 m
 
 
-def test_an_unreachable_goal_stops_at_the_nearest_reachable_cell() -> None:
+def test_an_unreachable_goal_keeps_the_straight_sub_goal() -> None:
     start, goal = np.array([1.0, 2.0, 1.5]), np.array([7.0, 2.0, 1.5])
     route = route_subgoal(_room(wall_x=4.0), ORIGIN, RES, start, goal, 0.3, 10.0)
-    assert not route.reaches_goal
-    assert route.subgoal[0] < 4.0 - 0.3  # in front of the wall, clear of it
+    # no way round: no detour either, the straight sub-goal stays (the planner's costs and the
+    # gateway keep the vehicle out of the wall)
+    assert not route.reaches_goal and not route.detour
+    np.testing.assert_allclose(route.subgoal, goal)
 
 
 def test_beyond_the_grid_the_route_leaves_through_the_border_and_vehicle_can_escape() -> None:

@@ -255,12 +255,8 @@ class Planner:
                     cfg.sampler.costs.radius_m,
                     min(cfg.max_subgoal_m, distance),
                 )
-        if route is not None and (route.detour or not route.reaches_goal):
+        if route is not None and route.detour:
             goal_ego = np.asarray(frame.to_ego(route.subgoal))
-            if not route.reaches_goal:
-                warnings.append(
-                    "the known map holds no way to the goal: heading for the nearest reachable point"
-                )
         image_tokens, reliability_tokens, rel_warnings = self._tokens(reliability, now_ns)
         warnings += rel_warnings
         if reliability is not None:

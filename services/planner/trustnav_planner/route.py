@@ -22,7 +22,8 @@ class Route:
     """subgoal: world [m] (3,); length_m: route length from the vehicle to the route's end [m];
     reaches_goal: whether the route ends at the goal or leaves the grid towards it (else it ends
     at the reachable cell nearest the goal: the known map has no way there); detour: whether the
-    sub-goal differs from the straight-line one."""
+    sub-goal is taken along the route (the straight way is blocked and the route gets around),
+    else it is the straight-line one."""
 
     subgoal: np.ndarray
     length_m: float
@@ -109,5 +110,17 @@ def route_subgoal(
     straight = goal - start
     distance = float(np.linalg.norm(straight))
     straight_sub = start + straight * min(1.0, max_subgoal_m / distance) if distance > 0 else goal
-    detour = bool(np.linalg.norm(subgoal - straight_sub) > 2 * resolution_m)
-    return Route(subgoal=subgoal, length_m=length, reaches_goal=reaches_goal, detour=detour)
+    # A detour only where the straight way to the straight sub-goal is blocked and the route gets
+    # around: in open space the grid's staircase and far virtual obstacles would only add wander.
+    n = max(2, int(np.linalg.norm(straight_sub[:2] - start[:2]) / (0.5 * resolution_m)) + 1)
+    line = np.linspace(start[:2], straight_sub[:2], n)
+    cells = np.rint((line - origin_a[:2]) / resolution_m).astype(int)
+    inside = np.all((cells >= 0) & (cells < np.array([nx, ny])), axis=1)
+    straight_blocked = bool(blocked[cells[inside, 0], cells[inside, 1]].any())
+    detour = straight_blocked and reaches_goal
+    return Route(
+        subgoal=subgoal if detour else straight_sub,
+        length_m=length,
+        reaches_goal=reaches_goal,
+        detour=detour,
+    )
