@@ -336,8 +336,15 @@ class Gateway:
             logger.info("supervisor: %s", decision.status)
             self.status = decision.status
         with self._lock:
-            state = self.tracker.vehicle_state(now_ns, self._link_health(), decision.status)
-        self.state_out.put(state)
+            # No pose is published before the autopilot has reported one: a made-up origin would
+            # be planned from and recorded as flown.
+            state = (
+                self.tracker.vehicle_state(now_ns, self._link_health(), decision.status)
+                if self.tracker.has_position
+                else None
+            )
+        if state is not None:
+            self.state_out.put(state)
         self._report()
 
     def _report(self) -> None:
