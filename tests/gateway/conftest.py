@@ -37,7 +37,8 @@ def tcp_port() -> int:
 
 class UdpRelay:
     """A UDP relay between a vehicle (sending to ``port``) and a gateway listening on
-    ``gateway_port``, whose ``cut`` event drops everything: a link outage on demand."""
+    ``gateway_port``, whose ``cut`` event drops everything: a link outage on demand; ``drop``
+    (datagram -> bool) drops chosen messages."""
 
     def __init__(self, gateway_port: int) -> None:
         self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -48,6 +49,8 @@ class UdpRelay:
         self.gateway = ("127.0.0.1", gateway_port)
         self.vehicle = None
         self.cut = threading.Event()
+        # Optional filter of vehicle -> gateway datagrams: True drops one (a message that never comes).
+        self.drop = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -61,6 +64,9 @@ class UdpRelay:
                     continue
                 if sock is self.vehicle_side:
                     self.vehicle = address
+                    drop = self.drop
+                    if drop is not None and drop(data):
+                        continue
                     self.gateway_side.sendto(data, self.gateway)
                 elif self.vehicle is not None:
                     self.vehicle_side.sendto(data, self.vehicle)
@@ -157,3 +163,12 @@ def esdf_map(stamp_ns: int, voxels=(), free: float = 1.0):
 def wall_x(x0: float, x1: float | None = None):
     """Index expression of the full-height, full-width slab of cells from x0 to x1 [m]."""
     return (slice(cell(x0), cell(x0 if x1 is None else x1) + 1), slice(None), slice(None))
+
+
+def mavlink_message_id(datagram: bytes) -> int | None:
+    """The message id of a datagram holding one MAVLink 1 or 2 frame (None: not MAVLink)."""
+    if len(datagram) >= 10 and datagram[0] == 0xFD:
+        return int.from_bytes(datagram[7:10], "little")
+    if len(datagram) >= 6 and datagram[0] == 0xFE:
+        return datagram[5]
+    return None

@@ -17,15 +17,18 @@ from trustnav_gateway.supervisor import SupervisorConfig
 from trustnav_schemas import keys
 from trustnav_schemas.messages import EsdfMap, Trajectory, VehicleCommand
 
-from .conftest import Stack, UdpRelay, free_udp_port, wait_until
+from .conftest import Stack, UdpRelay, free_udp_port, mavlink_message_id, wait_until
 
 NS = "uav1"
+LOCAL_POSITION_NED = 32  # MAVLink message id
 
 
 @pytest.fixture(scope="module")
 def stack():
     gateway_port = free_udp_port()
     relay = UdpRelay(gateway_port)
+    # Until test_00 lets it through, the vehicle's position never reaches the gateway.
+    relay.drop = lambda datagram: mavlink_message_id(datagram) == LOCAL_POSITION_NED
     stack = Stack(
         f"udpin:127.0.0.1:{gateway_port}",
         f"udpout:127.0.0.1:{relay.port}",
@@ -74,6 +77,14 @@ def line_plan(start, velocity, stamp_ns, n=21, dt=0.1):
         waypoints=(np.asarray(start) + t * np.asarray(velocity)).astype(np.float32),
         velocities=np.repeat(np.asarray(velocity, np.float32)[None], n, axis=0),
     )
+
+
+def test_00_no_state_before_the_autopilot_reports_a_position(stack):
+    wait_until(lambda: stack.relay.vehicle is not None, timeout=8.0)  # the vehicle is talking
+    assert stack.states.get(timeout=1.5) is None  # heartbeats, attitude... but no made-up pose
+    stack.relay.drop = None
+    state = wait_state(stack, lambda s: s.link.connected)
+    assert state.pose.position == pytest.approx((0.0, 0.0, 0.0), abs=1e-3)  # the sim's real one
 
 
 def test_01_state_before_flight(stack):
