@@ -74,11 +74,27 @@ def _vehicle_starts(scene, count: int, start) -> list[tuple[float, float, float]
     return [tuple(base + np.array([0.0, 1.2 * i * (-1) ** i, 0.0])) for i in range(count)]
 
 
+#: [m] the room's faces are pulled in by this much for the gateway's geofence (the planner's radius)
+GEOFENCE_MARGIN_M = 0.3
+
+
 def _services(
     config: DemoConfig, run_dir: Path, scene_path: Path, starts, goal
 ) -> list[ServiceEntry]:
     namespaces = _namespaces(config.vehicles)
     all_ns = json.dumps(namespaces)
+    # The gateway's geofence is the scene's room less the vehicle radius: a plan that would leave
+    # the room (through a ceiling the map has not seen) is refused.
+    (x0, y0, _), (x1, y1, z1) = json.loads(scene_path.read_text())["bounds"]
+    margin = GEOFENCE_MARGIN_M
+    geofence = {
+        "TRUSTNAV_GATEWAY_SUPERVISOR": json.dumps(
+            {
+                "geofence_min": [x0 + margin, y0 + margin, 0.0],
+                "geofence_max": [x1 - margin, y1 - margin, z1 - margin],
+            }
+        )
+    }
     entries: list[ServiceEntry] = []
     for i, ns in enumerate(namespaces):
         port = MAVLINK_BASE_PORT + 10 * i + (config.port or 0) % 1000
@@ -112,6 +128,7 @@ def _services(
                     "--namespace",
                     ns,
                 ),
+                env=geofence,
             )
         )
     shared = {"TRUSTNAV_BUS_NAMESPACES": all_ns}
