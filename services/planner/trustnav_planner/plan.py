@@ -240,21 +240,24 @@ class Planner:
             )
         v0_ego = frame.rotate_to_ego(np.asarray(state.velocity, dtype=np.float64))
 
+        start_position = np.asarray(state.pose.position, dtype=np.float64)
+        start_velocity = np.asarray(state.velocity, dtype=np.float64)
         cost_inputs, esdf_warnings = self._cost_inputs(esdf, frame, now_ns)
         warnings += esdf_warnings
-        route = None
         if esdf is not None:
             inputs["esdf"] = esdf.stamp_ns
-            if cfg.route_subgoals and cost_inputs.hard is not None:
-                route = route_subgoal(
-                    self._grids[1].distance,
-                    esdf.origin,
-                    esdf.resolution_m,
-                    np.asarray(state.pose.position, dtype=np.float64),
-                    np.asarray(goal.position, dtype=np.float64),
-                    cfg.sampler.costs.radius_m,
-                    min(cfg.max_subgoal_m, distance),
-                )
+        route = None
+        if cfg.route_subgoals and cost_inputs.hard is not None:
+            hard = cost_inputs.hard
+            route = route_subgoal(
+                hard.distance,
+                hard.origin,
+                hard.resolution_m,
+                start_position,
+                np.asarray(goal.position, dtype=np.float64),
+                cfg.sampler.costs.radius_m,
+                min(cfg.max_subgoal_m, distance),
+            )
         if route is not None and route.detour:
             goal_ego = np.asarray(frame.to_ego(route.subgoal))
         image_tokens, reliability_tokens, rel_warnings = self._tokens(reliability, now_ns)
@@ -284,8 +287,6 @@ class Planner:
         if not np.isfinite(candidates_ego).all():
             raise PlanningError("the sampler produced non-finite waypoints (corrupted checkpoint?)")
         candidates = frame.to_world(candidates_ego).astype(np.float32)
-        start_position = np.asarray(state.pose.position, dtype=np.float64)
-        start_velocity = np.asarray(state.velocity, dtype=np.float64)
         if cfg.smoothing > 0:
             # Every candidate is fitted and then judged as fitted (clearance, limits): a raw
             # sample is never flyable, and a fit that cuts a corner is caught by its clearance.
@@ -327,7 +328,9 @@ class Planner:
                 f"no candidate keeps within {cfg.max_speed_mps} m/s and {cfg.max_accel_mps2} m/s^2: "
                 "the gateway will refuse this plan"
             )
-        warnings += self._safety_warnings(waypoints, cost_inputs)
+        warnings += self._safety_warnings(
+            waypoints, None if clearances is None else clearances[chosen], cost_inputs
+        )
         velocities = np.gradient(waypoints, self.dt_s, axis=0).astype(np.float32)
         terms = costs.row(chosen)
         terms.update(subgoal_distance_m=float(np.linalg.norm(goal_ego)), goal_distance_m=distance)
@@ -431,15 +434,17 @@ class Planner:
         radius = self.config.sampler.costs.radius_m
         return distance.amin(dim=-1).numpy().astype(np.float64) - radius
 
-    def _safety_warnings(self, waypoints_world: np.ndarray, cost_inputs: CostInputs) -> list[str]:
-        """Report (never hide) a published plan that enters an obstacle or leaves the known map."""
+    def _safety_warnings(
+        self, waypoints_world: np.ndarray, clearance: float | None, cost_inputs: CostInputs
+    ) -> list[str]:
+        """Report (never hide) a published plan that enters an obstacle or leaves the known map.
+        clearance: its least hard-layer distance minus the radius (_clearances), None: no layer."""
         warnings = []
-        clearance = self._clearances(waypoints_world[None], cost_inputs)
         if clearance is None:
             return warnings
-        if clearance[0] < 0:
+        if clearance < 0:
             warnings.append(
-                f"chosen plan comes {-clearance[0]:.2f} m inside the vehicle radius of a hard obstacle"
+                f"chosen plan comes {-clearance:.2f} m inside the vehicle radius of a hard obstacle"
             )
         outside = cost_inputs.hard.outside_fraction(torch.from_numpy(waypoints_world))
         if outside > self.config.max_outside_share:
