@@ -328,13 +328,7 @@ class Supervisor:
         The path is the one sample() flies, every half voxel; the part already flown is skipped,
         and the vehicle may leave an obstacle it sits in (escape_radius_m, see occupancy.py)."""
         points, u = flown_path(plan, now_ns, grid.resolution_m / 2)
-        hit = first_occupied(
-            grid,
-            points,
-            self.config.occupancy_clearance_m,
-            escape_from=position,
-            escape_radius_m=self.config.escape_radius_m,
-        )
+        hit = self._first_occupied(grid, points, position)
         if hit is None:
             return None
         where, i = float(u[hit.index]), int(u[hit.index])
@@ -454,14 +448,17 @@ class Supervisor:
         if grid is None:
             return False
         line = segment_points(position, stop, grid.resolution_m / 2)
-        hit = first_occupied(
+        return self._first_occupied(grid, line, position) is not None
+
+    def _first_occupied(self, grid: OccupancyGrid, points: np.ndarray, position: np.ndarray | None):
+        """first_occupied with this supervisor's clearance and escape rule (see occupancy.py)."""
+        return first_occupied(
             grid,
-            line,
+            points,
             self.config.occupancy_clearance_m,
             escape_from=position,
             escape_radius_m=self.config.escape_radius_m,
         )
-        return hit is not None
 
     def _idle(self, status: str) -> Decision:
         self._plan, self._hold, self._tracking = None, None, False
