@@ -239,20 +239,26 @@ def test_shared_memory_buffers_are_released_while_frames_are_held(bus_settings):
             assert np.array_equal(message.rgb, frame.rgb)
 
 
-def test_full_pool_falls_back_to_bytes(bus_settings):
-    frame = _frames(1)[0]  # 2.1 MB, more than the 1 MiB pool
+def _put_one_frame(bus_settings, frame: RgbdFrame, **cam_fields) -> tuple[RgbdFrame | None, Node]:
+    """Publish ``frame`` once from a node "cam" (bus settings ``cam_fields``) to a latest-only
+    subscriber; returns what arrived and the (closed) publishing node, for its counters."""
     key = keys.CAMERA_RGBD.at("uav1")
     with (
-        Node("cam", bus_settings("cam", shm_pool_mib=1), handle_signals=False) as cam,
+        Node("cam", bus_settings("cam", **cam_fields), handle_signals=False) as cam,
         Node("user", bus_settings("user"), handle_signals=False) as user,
     ):
         latest = user.subscribe_latest(key)
         publisher = cam.publisher(key)
         time.sleep(0.5)
         publisher.put(frame)
-        message = latest.get(timeout=2.0)
-        assert message is not None and np.array_equal(message.depth, frame.depth)
-        assert cam.stats.counter("shm_fallback") == 1
+        return latest.get(timeout=2.0), cam
+
+
+def test_full_pool_falls_back_to_bytes(bus_settings):
+    frame = _frames(1)[0]  # 2.1 MB, more than the 1 MiB pool
+    message, cam = _put_one_frame(bus_settings, frame, shm_pool_mib=1)
+    assert message is not None and np.array_equal(message.depth, frame.depth)
+    assert cam.stats.counter("shm_fallback") == 1
 
 
 def test_unavailable_shared_memory_falls_back_to_bytes(bus_settings, monkeypatch):
@@ -308,16 +314,7 @@ def test_shared_memory_setting_reaches_the_zenoh_config():
 
 def test_pool_larger_than_the_free_shared_memory_is_not_created(bus_settings, monkeypatch):
     monkeypatch.setattr(node_module, "_shm_free_bytes", lambda: 16 << 20)  # a 16 MiB /dev/shm
-    frame = _frames(1, 320, 240)[0]
-    key = keys.CAMERA_RGBD.at("uav1")
-    with (
-        Node("cam", bus_settings("cam", shm_pool_mib=64), handle_signals=False) as cam,
-        Node("user", bus_settings("user"), handle_signals=False) as user,
-    ):
-        latest = user.subscribe_latest(key)
-        publisher = cam.publisher(key)
-        time.sleep(0.5)
-        publisher.put(frame)
-        assert latest.get(timeout=2.0) is not None
-        assert cam.stats.counter("shm_unavailable") == 1
-        assert "16 MiB free, the pool needs 64 MiB" in cam.status().last_error
+    message, cam = _put_one_frame(bus_settings, _frames(1, 320, 240)[0], shm_pool_mib=64)
+    assert message is not None
+    assert cam.stats.counter("shm_unavailable") == 1
+    assert "16 MiB free, the pool needs 64 MiB" in cam.status().last_error
