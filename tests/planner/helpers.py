@@ -14,20 +14,24 @@ NOW = 1_700_000_000_000_000_000
 H = 16
 
 
-def tiny_checkpoint() -> PlannerCheckpoint:
-    """An untrained planner over H waypoints, 6 x 16 image tokens and 4 x 4 reliability tokens."""
-    torch.manual_seed(0)
-    cfg = DenoiserConfig(
+def tiny_denoiser_config(**fields) -> DenoiserConfig:
+    """The smallest denoiser the tests build (H waypoints unless ``fields`` say otherwise)."""
+    tiny = dict(
         horizon=H,
         down_dims=(8, 16),
         n_groups=4,
         time_embed_dim=8,
         cond_embed_dim=8,
         attention_heads=2,
-        n_image_tokens=6,
-        image_token_dim=16,
-        n_reliability_tokens=4,
-        reliability_token_dim=4,
+    )
+    return DenoiserConfig(**{**tiny, **fields})
+
+
+def tiny_checkpoint() -> PlannerCheckpoint:
+    """An untrained planner over H waypoints, 6 x 16 image tokens and 4 x 4 reliability tokens."""
+    torch.manual_seed(0)
+    cfg = tiny_denoiser_config(
+        n_image_tokens=6, image_token_dim=16, n_reliability_tokens=4, reliability_token_dim=4
     )
     lines = np.stack([np.linspace(0, 1, H)[:, None] * np.array([3.0, y, 0.2]) for y in (-1.0, 1.0)])
     return PlannerCheckpoint(

@@ -22,7 +22,7 @@ from trustnav_planner.evaluate import (
     project_reliability,
     summarize,
 )
-from trustnav_planner.model import ConditionalUnet1D, DenoiserConfig
+from trustnav_planner.model import ConditionalUnet1D
 from trustnav_planner.representation import Normalizer
 from trustnav_planner.sampler import NoiseScheduleConfig
 from trustnav_schemas.dataset import write_manifest, write_shard
@@ -30,6 +30,7 @@ from trustnav_sim.scene import Box, Light, Scene, save_scene
 from trustnav_sim.truth import TrueDistanceField
 
 from .conftest import HEIGHT, HORIZON, R_EGO_CAMERA, WIDTH, make_sample
+from .helpers import tiny_denoiser_config
 
 # A 10 x 10 x 4 m room with a glass pane across x = 3 (0.2 m thick, y in [-1, 1], z in [0, 3]).
 ROOM = Scene(
@@ -143,13 +144,8 @@ TOKENS = student_token_shapes()
 def tiny_variant(representation: str, variant: str) -> PlannerCheckpoint:
     """An untrained tiny planner whose token shapes fit the shipped reliability student."""
     (n_i, c_i), (n_s, c_s) = TOKENS
-    cfg = DenoiserConfig(
+    cfg = tiny_denoiser_config(
         horizon=HORIZON,
-        down_dims=(8, 16),
-        n_groups=4,
-        time_embed_dim=8,
-        cond_embed_dim=8,
-        attention_heads=2,
         n_image_tokens=n_i,
         image_token_dim=c_i,
         n_reliability_tokens=n_s,
@@ -270,13 +266,8 @@ def test_eval_refuses_tokens_of_another_student(tmp_path, eval_dataset, tiny_che
     shutil.copytree(tiny_checkpoints, tmp_path / "ckpts")
     c = PlannerCheckpoint(
         ConditionalUnet1D(
-            DenoiserConfig(
+            tiny_denoiser_config(
                 horizon=HORIZON,
-                down_dims=(8, 16),
-                n_groups=4,
-                time_embed_dim=8,
-                cond_embed_dim=8,
-                attention_heads=2,
                 n_image_tokens=TOKENS[0][0] + 1,
                 image_token_dim=TOKENS[0][1],
             )

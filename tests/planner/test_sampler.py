@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from trustnav_planner.costs import CostConfig, EgoFrame, EsdfGrid
-from trustnav_planner.model import ConditionalUnet1D, DenoiserConfig
+from trustnav_planner.model import ConditionalUnet1D
 from trustnav_planner.representation import Normalizer
 from trustnav_planner.sampler import (
     Conditioning,
@@ -14,6 +14,8 @@ from trustnav_planner.sampler import (
     NoiseScheduleConfig,
     SamplerConfig,
 )
+
+from .helpers import tiny_denoiser_config
 
 H = 16
 
@@ -48,16 +50,7 @@ def _wall_grid() -> EsdfGrid:
 
 
 def _sampler(representation: str, guidance: bool, **kw) -> GuidedSampler:
-    cfg = DenoiserConfig(
-        horizon=H,
-        down_dims=(8, 16),
-        n_groups=4,
-        time_embed_dim=8,
-        cond_embed_dim=8,
-        attention_heads=2,
-        use_image=False,
-        use_reliability=False,
-    )
+    cfg = tiny_denoiser_config(horizon=H, use_image=False, use_reliability=False)
     model = ConditionalUnet1D(cfg)
     lines = torch.stack([_straight_line(length=v) for v in (2.0, 6.0)]).numpy()
     lines[0, :, 1:] = -1.0
