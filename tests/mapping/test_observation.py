@@ -5,7 +5,7 @@ import pytest
 from pydantic import ValidationError
 
 from trustnav_mapping.config import MappingConfig
-from trustnav_mapping.observation import observe, ray_strides
+from trustnav_mapping.observation import observe, ray_strides, virtual_start_depths
 from trustnav_mapping.synthetic import intrinsics_for, look_at
 
 
@@ -104,3 +104,68 @@ def test_virtual_points_project_back_onto_their_pixels_at_the_virtual_depths(wid
     u = np.rint(fx * cam[:, 0] / cam[:, 2] + cx).astype(int)
     v = np.rint(fy * cam[:, 1] / cam[:, 2] + cy).astype(int)
     assert np.all(m[v, u] > config.tau_soft)
+
+
+def _window_scene(w: int = 64, h: int = 48, wall_m: float = 3.0):
+    """A wall at wall_m with an unreliable window in its middle (not touching the image edge)."""
+    depth = np.full((h, w), wall_m, dtype=np.float32)
+    m = np.ones((h, w), dtype=np.float32)
+    m[16:32, 20:44] = 0.0
+    depth[16:32, 20:44] = 9.0  # the sensor reads through the glass
+    return depth, m
+
+
+def test_virtual_points_begin_before_the_surface_around_their_region():
+    depth, m = _window_scene()
+    unreliable = m <= 0.6
+    start = virtual_start_depths(depth, unreliable, ~unreliable, 0.3, 0.5, 2)
+    assert np.allclose(start[16:32, 20:44], 2.5)  # the wall at 3 m less the margin
+    assert np.allclose(start[~unreliable], 0.3)
+    obs = observe(MappingConfig(), depth, intrinsics_for(64, 48), np.eye(4), m)
+    assert obs.virtual_hard[:, 2].min() >= 2.5 - 1e-5
+    paper = observe(
+        MappingConfig(virtual_start="near"), depth, intrinsics_for(64, 48), np.eye(4), m
+    )
+    assert paper.virtual_hard[:, 2].min() == pytest.approx(0.3)
+
+
+def test_each_column_reads_its_own_border_of_an_oblique_wall():
+    h, w = 48, 64
+    # A wall whose depth grows from 2 m (left) to 5 m (right), a mirror across the middle.
+    depth = np.broadcast_to(np.linspace(2.0, 5.0, w, dtype=np.float32), (h, w)).copy()
+    unreliable = np.zeros((h, w), dtype=bool)
+    unreliable[10:30, 10:50] = True
+    start = virtual_start_depths(depth, unreliable, ~unreliable, 0.3, 0.5, 2)
+    inside = start[20, 10:50]
+    assert np.allclose(inside, depth[20, 10:50] - 0.5, atol=1e-5)  # wall above and below
+    assert np.all(np.diff(inside) > 0)
+
+
+def test_regions_touching_the_image_edge_or_without_a_trusted_ring_keep_the_whole_ray():
+    depth, m = _window_scene()
+    unreliable = m <= 0.6
+    unreliable[:, :4] = True  # a second region along the left edge
+    trusted = ~unreliable
+    start = virtual_start_depths(depth, unreliable, trusted, 0.3, 0.5, 2)
+    assert np.allclose(start[:, :4], 0.3)
+    assert np.allclose(start[16:32, 20:44], 2.5)
+    # The window's ring made of invalid depth: nothing says where its surface is.
+    trusted[12:36, 16:48] = False
+    start = virtual_start_depths(depth, unreliable, trusted, 0.3, 0.5, 2)
+    assert np.allclose(start[16:32, 20:44], 0.3)
+    # A near surface never starts the points before near_m.
+    start = virtual_start_depths(np.full_like(depth, 0.5), m <= 0.6, m > 0.6, 0.3, 0.5, 2)
+    assert np.allclose(start, 0.3)
+
+
+def test_a_region_cut_by_the_image_edge_is_trusted_only_where_it_stands_on_seen_ground():
+    h, w = 48, 64
+    depth = np.full((h, w), 3.0, dtype=np.float32)
+    unreliable = np.zeros((h, w), dtype=bool)
+    unreliable[5:30, :] = True  # a glass wall across the whole view, the floor seen below it
+    start = virtual_start_depths(depth, unreliable, ~unreliable, 0.3, 0.5, 2)
+    assert np.allclose(start[5:30], 2.5)
+    cut = np.zeros((h, w), dtype=bool)
+    cut[20:, 10:40] = True  # a pane whose foot lies below the view: its border may be far behind
+    start = virtual_start_depths(depth, cut, ~cut, 0.3, 0.5, 2)
+    assert np.allclose(start[20:, 10:40], 0.3)

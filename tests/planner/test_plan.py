@@ -1,5 +1,7 @@
 """The pure planning core: schema in, Trajectory out; degraded inputs are reported, never hidden."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,7 @@ from trustnav_planner.plan import (
     PlannerConfig,
     PlanningError,
     choose_candidate,
+    geofence_distance,
     shift_plan,
     terminal_approach,
     within_limits,
@@ -89,6 +92,63 @@ def test_the_cheapest_clear_candidate_is_chosen() -> None:
     assert choose_candidate(costs, np.array([0.2, 0.3, 0.3, 0.05]), margin_m=0.1) == 1
     assert choose_candidate(costs, np.array([0.2, -0.1, 0.3, 0.05]), margin_m=0.1) == 0
     assert choose_candidate(costs, np.array([0.05, -0.1, 0.02, 0.04]), margin_m=0.1) == 3
+
+
+def test_candidates_in_observed_space_come_first_among_the_clear_ones() -> None:
+    costs = np.array([1.0, 0.5, 2.0])
+    clear = np.array([0.3, 0.3, 0.05])
+    seen = np.array([False, False, True])
+    # the cheapest two run into space nobody has looked at: the seen one is flown
+    assert choose_candidate(costs, clear, 0.1, None, seen) == 2
+    # but never a colliding one for being seen
+    assert choose_candidate(costs, np.array([0.3, 0.3, -0.1]), 0.1, None, seen) == 1
+    assert choose_candidate(costs, clear, 0.1, None, None) == 1
+
+
+def test_the_share_of_a_plan_in_unobserved_space_is_measured_and_reported(
+    planner: Planner,
+) -> None:
+    esdf = _esdf()
+    traj = planner.plan(_state(), GOAL, esdf, _reliability(), now_ns=NOW)
+    assert traj.cost_terms["unobserved_share"] == 0.0
+    blind = esdf.model_copy(update={"observed": np.zeros_like(esdf.observed)})
+    traj = planner.plan(_state(), GOAL, blind, _reliability(), now_ns=NOW)
+    # every waypoint beyond the grace distance of the start is unseen
+    far = np.linalg.norm(traj.waypoints - traj.waypoints[0], axis=1) > 0.6
+    assert traj.cost_terms["unobserved_share"] == pytest.approx(far.mean(), abs=1 / H)
+    assert 0.0 < traj.cost_terms["unobserved_share"] <= 1.0
+    with pytest.raises(ValueError, match="max_unobserved_share"):
+        PlannerConfig(max_unobserved_share=1.5)
+
+
+def test_geofence_distance_is_the_distance_to_the_nearest_face() -> None:
+    d = geofence_distance((0.0, 0.0, 0.0), 0.5, (5, 3, 2), (0.0, 0.0, 0.0), (2.0, 1.0, 3.0), 2.0)
+    assert d.shape == (5, 3, 2) and d.dtype == np.float32
+    assert d[2, 1, 1] == pytest.approx(0.5)  # (1.0, 0.5, 0.5): 0.5 from the y and z faces
+    assert d[0, 1, 1] == pytest.approx(0.0)  # on the x = 0 face
+    assert d[4, 2, 1] == pytest.approx(0.0)
+    far = geofence_distance((10.0, 0.0, 0.0), 1.0, (2, 2, 2), (0.0, 0.0, 0.0), (2.0, 2.0, 2.0), 2.0)
+    assert np.all(far == -2.0)  # outside, clipped to the truncation
+
+
+def test_a_geofence_joins_the_hard_layer(planner: Planner) -> None:
+    # The map is free everywhere; a fence face 0.1 m to the vehicle's side is an obstacle that
+    # every candidate starts inside the radius of, which the plan must report.
+    traj = planner.plan(_state(), GOAL, _esdf(), _reliability(), now_ns=NOW)
+    assert not traj.degraded
+    x, y, _ = _state().pose.position
+    fenced = Planner(
+        planner.checkpoint,
+        replace(
+            planner.config, geofence_min=(x - 5, y - 0.1, 0.0), geofence_max=(x + 5, y + 5, 3.0)
+        ),
+    )
+    traj = fenced.plan(_state(), GOAL, _esdf(), _reliability(), now_ns=NOW)
+    assert any("inside the vehicle radius" in w for w in traj.warnings)
+    with pytest.raises(ValueError, match="together"):
+        PlannerConfig(geofence_min=(0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="min < max"):
+        PlannerConfig(geofence_min=(0.0, 0.0, 0.0), geofence_max=(1.0, 0.0, 1.0))
 
 
 def test_flyable_candidates_come_first_and_an_unflyable_plan_is_reported() -> None:

@@ -132,6 +132,18 @@ def _services(
             )
         )
     shared = {"TRUSTNAV_BUS_NAMESPACES": all_ns}
+    # The planner knows the room's faces too (its own radius keeps it off them), so a wall or a
+    # ceiling the camera has not seen still bounds the plans.
+    planner_env = {
+        **shared,
+        "TRUSTNAV_PLANNER_PLANNER": json.dumps(
+            {
+                "route_subgoals": True,
+                "geofence_min": [x0, y0, 0.0],
+                "geofence_max": [x1, y1, z1],
+            }
+        ),
+    }
     entries += [
         ServiceEntry(
             name="sim_camera",
@@ -147,7 +159,7 @@ def _services(
         ),
         ServiceEntry(name="reliability", command=_trustnav("service", "reliability"), env=shared),
         ServiceEntry(name="mapping", command=_trustnav("service", "mapping"), env=shared),
-        ServiceEntry(name="planner", command=_trustnav("service", "planner"), env=shared),
+        ServiceEntry(name="planner", command=_trustnav("service", "planner"), env=planner_env),
         ServiceEntry(
             name="recorder",
             command=_trustnav("service", "recorder", "--output", str(run_dir / "flight.mcap")),

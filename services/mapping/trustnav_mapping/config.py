@@ -7,6 +7,7 @@ JSON/TOML and rejecting bad values with the name of the field that is wrong.
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -58,6 +59,18 @@ class MappingConfig(BaseModel):
     )
     virtual_step_m: float = Field(
         0.0, ge=0.0, description="spacing of virtual points along a ray; 0 = one voxel [m]"
+    )
+    virtual_start: Literal["border", "near"] = Field(
+        "border",
+        description="where an unreliable pixel's virtual points begin: 'near' at near_m (the "
+        "paper's whole ray); 'border' virtual_margin_m before the nearest reliable depth around "
+        "its unreliable region (whole ray when the region touches the image edge)",
+    )
+    virtual_margin_m: float = Field(
+        0.5, ge=0.0, description="'border' start: this far before the surrounding surface [m]"
+    )
+    virtual_border_px: int = Field(
+        3, ge=1, description="'border' start: width of the ring read around a region [px]"
     )
 
     # --- log-odds occupancy ----------------------------------------------------------------

@@ -3,7 +3,9 @@
 Reliability stages (paper, "Reliability cost"): pixels with M <= tau_h are back-projected along
 their rays at every virtual depth and join the depth points as hard obstacles; tau_h < M <= tau_s
 go to the soft layer the same way; only pixels with M > tau_s (or every pixel when no map is
-given) may carve free space, so an unreliable reading never clears an obstacle.
+given) may carve free space, so an unreliable reading never clears an obstacle. By default
+(virtual_start="border") a region's virtual depths begin shortly before the surface around it
+(virtual_start_depths) rather than at the camera.
 """
 
 from __future__ import annotations
@@ -113,8 +115,22 @@ def observe(
         code = np.take(
             (hard.view(np.uint8) | (soft.view(np.uint8) << 1)).reshape(-1), samples.pixel
         )
-        virtual_hard = samples.points(np.flatnonzero(code == 1), rotation, origin)
-        virtual_soft = samples.points(np.flatnonzero(code == 2), rotation, origin)
+        virtual = np.flatnonzero(code)
+        if config.virtual_start == "border":
+            start = virtual_start_depths(
+                d,
+                hard | soft,
+                reliable & finite,
+                config.near_m,
+                config.virtual_margin_m,
+                config.virtual_border_px,
+            )
+            # Samples before their region's surface are no evidence.
+            pixel = np.take(samples.pixel, virtual)
+            virtual = virtual[np.take(samples.depth, virtual) >= np.take(start.reshape(-1), pixel)]
+        kind = np.take(code, virtual)
+        virtual_hard = samples.points(virtual[kind == 1], rotation, origin)
+        virtual_soft = samples.points(virtual[kind == 2], rotation, origin)
     if clear_free_space:
         # Carve up to a margin short of the surface, or to far_m for longer readings.
         limit = np.minimum(d - np.float32(config.surface_margin_m), np.float32(config.far_m))
@@ -134,6 +150,66 @@ def observe(
             "invalid_depth": int((~finite).sum()),
         },
     )
+
+
+def virtual_start_depths(
+    depth: np.ndarray,
+    unreliable: np.ndarray,
+    trusted: np.ndarray,
+    near_m: float,
+    margin_m: float,
+    border_px: int,
+) -> np.ndarray:
+    """float32 (h, w): the z-depth [m] at which each pixel's virtual points begin.
+
+    Each 8-connected region of unreliable pixels is held by the surface around it (a window's
+    wall, a mirror's frame, the floor under a pane of glass). A pixel's virtual points begin
+    margin_m before the nearest trusted depth (reliable and valid) read in a ring border_px wide
+    around its region in the same image column (the wall above and below a mirror on a side wall,
+    the floor under a pane), or in the whole ring where that column has none; free space seen in
+    front of the surface stays free. A region cut by the image edge (part of its border unseen)
+    is trusted only in columns with a ring pixel below it (it stands on something seen, like a
+    glass wall on the floor); its other columns, regions without a trusted ring, and every pixel
+    outside the regions keep the whole ray from near_m, as the paper places them."""
+    from scipy import ndimage
+
+    near = np.float32(near_m)
+    labels, n = ndimage.label(unreliable, structure=np.ones((3, 3), dtype=bool))
+    if n == 0:
+        return np.full(depth.shape, near)
+    # A ring pixel is read for the (highest-numbered) region within border_px of it.
+    around = ndimage.maximum_filter(labels, size=2 * border_px + 1, mode="constant")
+    ring = trusted & (labels == 0) & (around > 0)
+    ring_rows, ring_cols = np.nonzero(ring)
+    ring_label = around[ring_rows, ring_cols]
+    ring_depth = depth[ring_rows, ring_cols].astype(np.float32)
+    region = np.full(n + 1, np.inf, dtype=np.float32)
+    np.minimum.at(region, ring_label, ring_depth)
+    width = depth.shape[1]
+    column = np.full((n + 1, width), np.inf, dtype=np.float32)
+    np.minimum.at(column, (ring_label, ring_cols), ring_depth)
+    inside = np.flatnonzero(labels)
+    label = labels.reshape(-1)[inside]
+    rows, cols = np.divmod(inside, width)
+    # Whether a column of a region has trusted ground under it: a ring pixel below its lowest
+    # pixel there (image rows grow downwards).
+    lowest = np.full((n + 1, width), -1, dtype=np.int64)
+    np.maximum.at(lowest, (label, cols), rows)
+    ring_lowest = np.full((n + 1, width), -1, dtype=np.int64)
+    np.maximum.at(ring_lowest, (ring_label, ring_cols), ring_rows)
+    grounded = ring_lowest > lowest
+    edge = np.zeros(n + 1, dtype=bool)
+    edge[np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])] = True
+    surface = column[label, cols]
+    # A region inside the image: its column's ring, else its whole ring. A region cut by the
+    # image edge: only columns with trusted ground under them (a pane standing on the floor);
+    # elsewhere its border may lie outside the view, and near_m stays.
+    surface = np.where(np.isfinite(surface), surface, np.where(edge[label], np.inf, region[label]))
+    surface[edge[label] & ~grounded[label, cols]] = np.inf
+    known = np.isfinite(surface)
+    start = np.full(depth.size, near, dtype=np.float32)
+    start[inside[known]] = np.maximum(surface[known] - np.float32(margin_m), near)
+    return start.reshape(depth.shape)
 
 
 def ray_strides(

@@ -12,7 +12,7 @@ import json
 import logging
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -500,6 +500,15 @@ def run_evaluation(
                 scenes[sample.scene_id] = load_scene(dataset.scene_file(sample.scene_id))
                 fields[sample.scene_id] = TrueDistanceField(scenes[sample.scene_id])
             truth = fields[sample.scene_id]
+            # The room's faces are the flight's known bounds: classical-depth plans within them,
+            # and so do our rows (they join the hard layer as the planner's geofence).
+            lo, hi = scenes[sample.scene_id].bounds_array
+            for planner in planners.values():
+                planner.config = replace(
+                    planner.config,
+                    geofence_min=tuple(float(v) for v in lo),
+                    geofence_max=tuple(float(v) for v in hi),
+                )
             try:
                 inputs = sample_inputs(sample, predictor, mapping_config)
                 if not checked_tokens:

@@ -67,6 +67,18 @@ class PlannerConfig:
     # obstacles hide most routes, it cost 0.3 m of goal distance on val); the service turns it on
     # for its time-fused map.
     route_subgoals: bool = False
+    # Candidates with more than this share of their waypoints in voxels the map has never observed
+    # (beyond unobserved_grace_m of the start, where the camera cannot see) rank below those
+    # within it: unseen space may hide an obstacle the ESDF calls free. 1.0: no preference.
+    max_unobserved_share: float = 0.25
+    unobserved_grace_m: float = 0.6
+    # When no candidate is within max_unobserved_share: those within this of the least share.
+    unobserved_slack: float = 0.1
+    # The flight's known bounds (a room's floor, walls and ceiling) [m], world frame: space
+    # outside them joins the hard layer, so a wall the camera has not seen still repels the plan.
+    # None: only the map's obstacles.
+    geofence_min: tuple[float, float, float] | None = None
+    geofence_max: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.sampler, dict):
@@ -83,7 +95,31 @@ class PlannerConfig:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
         if not (math.isfinite(self.smoothing) and self.smoothing >= 0):
             raise ValueError(f"smoothing must be finite and >= 0, got {self.smoothing}")
-        for name in ("terminal_approach_m", "clearance_margin_m"):
+        if (self.geofence_min is None) != (self.geofence_max is None):
+            raise ValueError("geofence_min and geofence_max must be given together")
+        if self.geofence_min is not None:
+            self.geofence_min = tuple(float(v) for v in self.geofence_min)
+            self.geofence_max = tuple(float(v) for v in self.geofence_max)
+            lo, hi = np.array(self.geofence_min), np.array(self.geofence_max)
+            if (
+                lo.shape != (3,)
+                or hi.shape != (3,)
+                or not (np.isfinite(lo).all() and (hi > lo).all())
+            ):
+                raise ValueError(
+                    f"geofence must be two finite 3-vectors with min < max, got {self.geofence_min}, "
+                    f"{self.geofence_max}"
+                )
+        if not 0.0 <= self.max_unobserved_share <= 1.0:
+            raise ValueError(
+                f"max_unobserved_share must be in [0, 1], got {self.max_unobserved_share}"
+            )
+        for name in (
+            "terminal_approach_m",
+            "clearance_margin_m",
+            "unobserved_grace_m",
+            "unobserved_slack",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
@@ -186,6 +222,7 @@ class Planner:
         )
         torch.set_num_threads(config.threads)
         self._grids: tuple[EsdfMap, EsdfGrid, EsdfGrid, list[str]] | None = None
+        self._observed: tuple[EsdfMap, np.ndarray] | None = None
         self._generator = torch.Generator()
         if config.seed is not None:
             self._generator.manual_seed(config.seed)
@@ -321,7 +358,15 @@ class Planner:
             )
         clearances = self._clearances(candidates, cost_inputs)
         flyable = within_limits(candidates, self.dt_s, cfg.max_speed_mps, cfg.max_accel_mps2)
-        chosen = choose_candidate(costs.total.numpy(), clearances, cfg.clearance_margin_m, flyable)
+        unobserved = self._unobserved_shares(candidates, esdf, start_position)
+        seen = None
+        if unobserved is not None:
+            # Where every candidate runs into unseen space, those that run least into it.
+            limit = max(cfg.max_unobserved_share, float(unobserved.min()) + cfg.unobserved_slack)
+            seen = unobserved <= limit
+        chosen = choose_candidate(
+            costs.total.numpy(), clearances, cfg.clearance_margin_m, flyable, seen
+        )
         waypoints = candidates[chosen]
         if not flyable[chosen]:
             warnings.append(
@@ -336,6 +381,8 @@ class Planner:
         terms.update(subgoal_distance_m=float(np.linalg.norm(goal_ego)), goal_distance_m=distance)
         if route is not None:
             terms["route_m"] = route.length_m
+        if unobserved is not None:
+            terms["unobserved_share"] = float(unobserved[chosen])
         return Trajectory(
             stamp_ns=state.stamp_ns,
             planner=self.planner_id,
@@ -370,6 +417,16 @@ class Planner:
             layers, grid_warnings = {}, []
             for name in ("hard", "soft"):
                 layer, n_bad = sanitize_layer(getattr(esdf, name), esdf.resolution_m)
+                if name == "hard" and cfg.geofence_min is not None:
+                    fence = geofence_distance(
+                        esdf.origin,
+                        esdf.resolution_m,
+                        layer.shape,
+                        cfg.geofence_min,
+                        cfg.geofence_max,
+                        esdf.truncation_m,
+                    )
+                    layer = np.minimum(layer, fence)
                 if n_bad:
                     if cfg.esdf_nan == "refuse":
                         raise PlanningError(
@@ -434,6 +491,29 @@ class Planner:
         radius = self.config.sampler.costs.radius_m
         return distance.amin(dim=-1).numpy().astype(np.float64) - radius
 
+    def _unobserved_shares(
+        self, points_world: np.ndarray, esdf: EsdfMap | None, start: np.ndarray
+    ) -> np.ndarray | None:
+        """Per trajectory (K, H, 3) world [m]: the share of its waypoints farther than
+        unobserved_grace_m from ``start`` whose voxel (or a face neighbour) the map has not
+        observed; off the grid counts as unobserved. None without an ESDF."""
+        if esdf is None:
+            return None
+        if self._observed is None or self._observed[0] is not esdf:
+            from scipy.ndimage import binary_dilation
+
+            # One voxel of slack: free-space rays sample each voxel of the frustum but the
+            # trilinear ESDF a waypoint reads spans its neighbours too.
+            self._observed = (esdf, binary_dilation(np.asarray(esdf.observed) > 0))
+        observed = self._observed[1]
+        p = np.asarray(points_world, dtype=np.float64)
+        index = np.round((p - np.asarray(esdf.origin)) / esdf.resolution_m).astype(np.int64)
+        inside = ((index >= 0) & (index < np.array(observed.shape))).all(axis=-1)
+        clipped = np.clip(index, 0, np.array(observed.shape) - 1)
+        seen = inside & observed[clipped[..., 0], clipped[..., 1], clipped[..., 2]]
+        far = np.linalg.norm(p - start, axis=-1) > self.config.unobserved_grace_m
+        return (far & ~seen).mean(axis=-1)
+
     def _safety_warnings(
         self, waypoints_world: np.ndarray, clearance: float | None, cost_inputs: CostInputs
     ) -> list[str]:
@@ -454,22 +534,51 @@ class Planner:
         return warnings
 
 
+def geofence_distance(
+    origin: tuple[float, float, float],
+    resolution_m: float,
+    shape: tuple[int, int, int],
+    low: tuple[float, float, float],
+    high: tuple[float, float, float],
+    truncation_m: float,
+) -> np.ndarray:
+    """float32 shape: distance [m] from each voxel centre (origin + index * resolution_m) to the
+    nearest face of the box [low, high], positive inside and negative outside (by the farthest
+    face crossed), clipped to +-truncation_m, as an ESDF layer stores it."""
+    lo, hi = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+    axes = [origin[i] + resolution_m * np.arange(shape[i]) for i in range(3)]
+    x, y, z = (np.minimum(a - lo[i], hi[i] - a) for i, a in enumerate(axes))
+    inside = np.minimum(np.minimum(x[:, None, None], y[None, :, None]), z[None, None, :])
+    return np.clip(inside, -truncation_m, truncation_m).astype(np.float32)
+
+
 def choose_candidate(
     total_costs: np.ndarray,
     clearances: np.ndarray | None,
     margin_m: float = 0.0,
     flyable: np.ndarray | None = None,
+    seen: np.ndarray | None = None,
 ) -> int:
-    """The cheapest candidate of the first non-empty tier: flyable and ``margin_m`` beyond the
-    vehicle radius clear of every hard obstacle; flyable and the radius clear; the radius clear;
-    else the cheapest overall (which the safety check reports as degraded). The cost alone can
-    prefer a colliding candidate: a far goal's quadratic cost outweighs a few waypoints of CHOMP
-    cost. flyable: bool (K,) within the vehicle's limits (None: all are)."""
+    """The cheapest candidate of the first non-empty tier: flyable, in observed space and
+    ``margin_m`` beyond the vehicle radius clear of every hard obstacle; the same with the radius
+    clear; flyable and ``margin_m`` clear; flyable and the radius clear; the radius clear; else
+    the cheapest overall (which the safety check reports as degraded). The cost alone can prefer
+    a colliding candidate: a far goal's quadratic cost outweighs a few waypoints of CHOMP cost.
+    flyable: bool (K,) within the vehicle's limits; seen: bool (K,) mostly in space the map has
+    observed (None: all are)."""
     order = np.argsort(np.asarray(total_costs), kind="stable")
     n = len(order)
     clear = np.full(n, np.inf) if clearances is None else np.asarray(clearances)
     fly = np.ones(n, bool) if flyable is None else np.asarray(flyable, bool)
-    for tier in (fly & (clear >= margin_m), fly & (clear >= 0), clear >= 0):
+    known = np.ones(n, bool) if seen is None else np.asarray(seen, bool)
+    tiers = (
+        fly & known & (clear >= margin_m),
+        fly & known & (clear >= 0),
+        fly & (clear >= margin_m),
+        fly & (clear >= 0),
+        clear >= 0,
+    )
+    for tier in tiers:
         for k in order:
             if tier[k]:
                 return int(k)

@@ -65,11 +65,18 @@ def student_ms(
     repeats: int,
     warmup: int,
     threads: int | None = None,
+    native: bool = False,
 ) -> float:
-    """Per-frame time of the full predict() (resize, network, upsampling) with the network run at
-    the frame's own resolution."""
+    """Per-frame time of the full predict() of a frame of ``size`` (resize, network, upsampling),
+    the network run at the checkpoint's input resolution as the service and `trustnav eval
+    reliability` run it, or at the frame's own resolution (native)."""
     predictor = ReliabilityPredictor(
-        student, model_id, backend=backend, device="cpu", input_size=size, threads=threads
+        student,
+        model_id,
+        backend=backend,
+        device="cpu",
+        input_size=size if native else None,
+        threads=threads,
     )
     rgb, depth = _frame(*size)
     return time_ms(lambda: predictor.predict(rgb, depth), repeats, warmup)
@@ -123,23 +130,29 @@ def run_bench(
     teacher_repeats: int = 3,
     threads: int | None = None,
 ) -> dict[str, Any]:
-    """The `trustnav bench reliability --json` object. peak_rss_mb is this process's peak resident
-    memory while only the student ran (both resolutions), before the teachers are built."""
+    """The `trustnav bench reliability --json` object. student_ms: frames of each size through the
+    shipped pipeline (network at the checkpoint's input resolution, network_input, whose quality
+    `trustnav eval reliability` measures); student_ms_native: the network run at the frame's own
+    resolution instead. peak_rss_mb is this process's peak resident memory while only the
+    student ran, before the teachers are built."""
     if threads is not None:
         torch.set_num_threads(threads)
     student, model_id = _student(checkpoint)
-    times = {
-        f"{h}x{w}": round(
-            student_ms(student, model_id, (h, w), backend, repeats, warmup, threads), 2
-        )
-        for h, w in STUDENT_SIZES
-    }
+    times, native = {}, {}
+    for h, w in STUDENT_SIZES:
+        for out, at_frame in ((times, False), (native, True)):
+            out[f"{h}x{w}"] = round(
+                student_ms(student, model_id, (h, w), backend, repeats, warmup, threads, at_frame),
+                2,
+            )
     # The student's footprint: peak RSS before the (much larger) teachers are built.
     student_rss = peak_rss_mb()
     vlm = clipseg_ms(teacher_repeats, 1)
     feat = dinov2_ms(STUDENT_SIZES[0], teacher_repeats, 1)
     return {
         "student_ms": times,
+        "network_input": f"{student.config.input_height}x{student.config.input_width}",
+        "student_ms_native": native,
         "teacher_vlm_ms": round(vlm, 2),
         "teacher_feat_ms": round(feat, 2),
         "ratio_vlm": round(vlm / times["240x320"], 2),

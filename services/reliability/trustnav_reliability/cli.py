@@ -172,7 +172,9 @@ def bench(
     ] = False,
 ) -> None:
     """Student ms per frame at 240x320 and 480x640 versus the CLIPSeg (ViT-B/16, 352x352, four
-    prompts) and DINOv2-B teachers, their ratio and peak memory."""
+    prompts) and DINOv2-B teachers, their ratio and peak memory. A frame goes through the shipped
+    pipeline: resized to the checkpoint's input resolution (network_input), the map upsampled
+    back; student_ms_native runs the network at the frame's own resolution instead."""
     _setup_logging()
     from trustnav_reliability.bench import compare_variants, run_bench
 
