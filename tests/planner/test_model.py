@@ -17,9 +17,11 @@ SMALL = dict(
 )
 
 
-@pytest.mark.parametrize("use_reliability", [True, False])
-def test_forward_shapes_and_shared_context(use_reliability: bool) -> None:
-    model = ConditionalUnet1D(DenoiserConfig(**SMALL, use_reliability=use_reliability)).eval()
+@pytest.mark.parametrize(("use_reliability", "blocks"), [(True, 2), (False, 2), (True, 1)])
+def test_forward_shapes_and_shared_context(use_reliability: bool, blocks: int) -> None:
+    model = ConditionalUnet1D(
+        DenoiserConfig(**SMALL, use_reliability=use_reliability, blocks_per_level=blocks)
+    ).eval()
     ctx = model.encode_context(torch.randn(1, 10, 24), torch.randn(1, 7, 12))
     x = torch.randn(5, 16, 3)
     eps = model(x, torch.tensor(3), torch.randn(5, 3), torch.randn(5, 3), ctx)
@@ -70,6 +72,16 @@ def test_missing_tokens_and_bad_config_are_rejected() -> None:
         DenoiserConfig(horizon=30, down_dims=(16, 32, 64))
     with pytest.raises(ValueError, match="odd"):
         DenoiserConfig(kernel_size=4)
+    with pytest.raises(ValueError, match="blocks_per_level"):
+        DenoiserConfig(blocks_per_level=0)
+
+
+def test_fewer_blocks_per_level_make_a_smaller_net() -> None:
+    two, one = (
+        count_parameters(ConditionalUnet1D(DenoiserConfig(**SMALL, blocks_per_level=b)))
+        for b in (2, 1)
+    )
+    assert one < two
 
 
 def test_default_size_is_small() -> None:

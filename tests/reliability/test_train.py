@@ -68,6 +68,24 @@ def test_resume_continues_the_run(tiny_dataset, tmp_path, tiny_config) -> None:
         fit(_cfg(out, other, epochs=3, resume=True), data)
 
 
+def test_init_fine_tunes_from_a_checkpoint(tiny_dataset, tmp_path, tiny_config) -> None:
+    data = open_data(tiny_dataset)
+    base = tmp_path / "base"
+    base_card = fit(_cfg(base, tiny_config, epochs=4, lr=1e-2), data)
+    tuned_out = tmp_path / "tuned"
+    tuned = fit(_cfg(tuned_out, tiny_config, epochs=1, lr=1e-3, init=base), data)
+    # A fresh run of its own (one epoch, its own steps) that starts where the base run ended.
+    assert [h["epoch"] for h in tuned["history"]] == [1]
+    assert tuned["training"]["init_model_id"] == base_card["model_id"]
+    scratch = fit(_cfg(tmp_path / "scratch", tiny_config, epochs=1, lr=1e-3), data)
+    assert tuned["history"][0]["val"]["mae"] < scratch["history"][0]["val"]["mae"]
+    other = StudentConfig(**{**tiny_config.to_dict(), "decoder_hidden_size": 8})
+    with pytest.raises(CheckpointError, match="config differs"):
+        fit(_cfg(tmp_path / "other", other, epochs=1, init=base), data)
+    with pytest.raises(ValueError, match="pick one"):
+        _cfg(tmp_path / "x", tiny_config, init=base, resume=True)
+
+
 def test_feature_teacher_turns_the_term_on(
     tiny_dataset, tmp_path, tiny_config, tiny_dinov2_dir
 ) -> None:

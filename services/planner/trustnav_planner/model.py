@@ -32,6 +32,9 @@ class DenoiserConfig:
     # (32, 64, 128) variant (1.25M) was 3x slower than this; ONNX Runtime was not faster than eager
     # and torch.compile took minutes to warm up (see bench.py).
     down_dims: tuple[int, ...] = (16, 32, 64)
+    # Residual blocks per down and per up level (Diffusion Policy: 2). At these sizes a forward
+    # costs per layer more than per channel, so fewer blocks are the lever on CPU latency.
+    blocks_per_level: int = 2
     kernel_size: int = 5
     n_groups: int = 4  # GroupNorm groups in every conv block
     time_embed_dim: int = 32
@@ -70,6 +73,7 @@ class DenoiserConfig:
                 f"bottleneck width {self.down_dims[-1]} must be divisible by attention_heads={self.attention_heads}"
             )
         for name in (
+            "blocks_per_level",
             "time_embed_dim",
             "cond_embed_dim",
             "image_token_dim",
@@ -232,7 +236,8 @@ class ConditionalUnet1D(nn.Module):
         for i, (a, b) in enumerate(itertools.pairwise(dims)):
             last = i == len(c.down_dims) - 1
             downsample = nn.Identity() if last else nn.Conv1d(b, b, 3, stride=2, padding=1)
-            self.down.append(nn.ModuleList([res(a, b), res(b, b), downsample]))
+            blocks = [res(a, b)] + [res(b, b) for _ in range(c.blocks_per_level - 1)]
+            self.down.append(nn.ModuleList([*blocks, downsample]))
         mid = c.down_dims[-1]
         self.mid_first = res(mid, mid)
         self.image_attn = (
@@ -248,7 +253,8 @@ class ConditionalUnet1D(nn.Module):
         rev = list(reversed(c.down_dims))
         for a, b in itertools.pairwise(rev):
             upsample = nn.ConvTranspose1d(b, b, 4, stride=2, padding=1)
-            self.up.append(nn.ModuleList([res(2 * a, b), res(b, b), upsample]))
+            blocks = [res(2 * a, b)] + [res(b, b) for _ in range(c.blocks_per_level - 1)]
+            self.up.append(nn.ModuleList([*blocks, upsample]))
         self.final = nn.Sequential(
             Conv1dBlock(c.down_dims[0], c.down_dims[0], c.kernel_size, c.n_groups),
             nn.Conv1d(c.down_dims[0], 3, 1),
@@ -295,10 +301,11 @@ class ConditionalUnet1D(nn.Module):
 
         x = sample.transpose(1, 2)  # (B, 3, H): channels = x, y, z
         skips = []
-        for first, second, downsample in self.down:
-            x = second(first(x, cond), cond)
+        for level in self.down:
+            for block in level[:-1]:
+                x = block(x, cond)
             skips.append(x)
-            x = downsample(x)
+            x = level[-1](x)
         x = self.mid_first(x, cond)
         if self.image_attn is not None:
             x = self.image_attn(x, context.image)
@@ -307,9 +314,11 @@ class ConditionalUnet1D(nn.Module):
         x = self.mid_second(x, cond)
         # As in Diffusion Policy, the finest level's skip is not used: each up level consumes the
         # skip of its own length before upsampling.
-        for first, second, upsample in self.up:
-            x = second(first(torch.cat([x, skips.pop()], dim=1), cond), cond)
-            x = upsample(x)
+        for level in self.up:
+            x = torch.cat([x, skips.pop()], dim=1)
+            for block in level[:-1]:
+                x = block(x, cond)
+            x = level[-1](x)
         return self.final(x).transpose(1, 2)
 
 

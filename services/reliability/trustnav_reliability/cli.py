@@ -72,24 +72,33 @@ def train(
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue the run saved in --out.")
     ] = False,
+    init: Annotated[
+        Path | None,
+        typer.Option(
+            help="Fine-tune: start from this checkpoint directory's weights (e.g. the shipped "
+            "checkpoints/default) with a fresh optimizer and schedule; its config is the student's."
+        ),
+    ] = None,
 ) -> None:
     """Distil the reliability student from a teacher (paper: L_feat + L_task + L_SSIM).
 
     Runs unchanged under torchrun (DDP); writes model.safetensors and model_card.json to --out
     after every epoch, with validation metrics."""
     _setup_logging()
+    from trustnav_reliability.checkpoint import load_student
     from trustnav_reliability.config import StudentConfig
     from trustnav_reliability.data import AugmentConfig
     from trustnav_reliability.train import TrainConfig, fit, open_data
 
     try:
-        student = (
-            StudentConfig.from_dict(
+        if student_config:
+            student = StudentConfig.from_dict(
                 _read_json_object(student_config, "--student-config"), str(student_config)
             )
-            if student_config
-            else StudentConfig()
-        )
+        elif init:
+            student = load_student(init)[0].config
+        else:
+            student = StudentConfig()
         cfg = TrainConfig(
             out=out,
             teacher=teacher,
@@ -103,6 +112,7 @@ def train(
             seed=seed,
             device=device,
             resume=resume,
+            init=init,
             student=student,
             augment=None if no_augment else AugmentConfig(),
         )

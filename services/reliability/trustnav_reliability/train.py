@@ -64,6 +64,9 @@ class TrainConfig:
     num_workers: int = 2
     seed: int = 0
     resume: bool = False
+    # Warm start (fine-tuning): the weights of this checkpoint directory, with a fresh optimizer
+    # and schedule. Its config must equal `student`.
+    init: Path | None = None
     max_steps: int | None = None  # stop early (smoke runs); None = all epochs
     device: str | None = None  # None: CUDA when present, else CPU
     progress: bool = True
@@ -82,6 +85,10 @@ class TrainConfig:
             raise ValueError("warmup_steps and num_workers must be >= 0, grad_clip > 0")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        if self.init is not None and self.resume:
+            raise ValueError(
+                "--init starts a new run from a checkpoint, --resume continues one: pick one"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -97,6 +104,7 @@ class TrainConfig:
             "grad_clip": self.grad_clip,
             "seed": self.seed,
             "max_steps": self.max_steps,
+            "init": str(self.init) if self.init else None,
             "loss": asdict(self.loss),
             "augment": asdict(self.augment) if self.augment else None,
         }
@@ -346,6 +354,17 @@ def _fit(cfg: TrainConfig, data: DataSplits, ddp: _Dist) -> dict[str, Any]:
     optimizer = torch.optim.AdamW(module.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
 
     start_epoch, step, history = 0, 0, []
+    init_model_id = None
+    if cfg.init is not None:
+        loaded, init_card = load_student(cfg.init)
+        if loaded.config != cfg.student:
+            raise CheckpointError(
+                f"--init {cfg.init}: its student config differs from this run's "
+                "(leave --student-config out to use the checkpoint's)"
+            )
+        student.load_state_dict(loaded.state_dict())
+        init_model_id = init_card.get("model_id")
+        logger.info("starting from the weights of %s (%s)", cfg.init, init_model_id)
     if resume is not None:
         tensors, meta = resume
         card = read_card(out_dir)
@@ -433,6 +452,8 @@ def _fit(cfg: TrainConfig, data: DataSplits, ddp: _Dist) -> dict[str, Any]:
                 card = _card(
                     cfg, data, ddp, history, step, time.monotonic() - started, feature_note
                 )
+                if init_model_id is not None:
+                    card["training"]["init_model_id"] = init_model_id
                 model_id = save_student(out_dir, student, card)
                 card["model_id"] = model_id
                 opt_tensors, opt_meta = _optimizer_tensors(optimizer)
