@@ -69,5 +69,7 @@ def test_report_plot_is_written(tmp_path):
     scene = demo_scene(0)
     log = _log([(x, 4.0, 1.5) for x in np.linspace(2, 12, 20)], goal_sent_s=0.0)
     summary = summarise(log, TrueDistanceField(scene).distance, scene.goal, 0.4, duration_s=20.0)
-    plot(tmp_path / "report.png", scene, [log], [summary])
+    plot(tmp_path / "report.png", scene, [log], [summary], TrueDistanceField(scene).distance)
     assert (tmp_path / "report.png").stat().st_size > 10_000
+    plot(tmp_path / "no_truth.png", scene, [log], [summary])
+    assert (tmp_path / "no_truth.png").stat().st_size > 10_000

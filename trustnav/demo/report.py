@@ -105,9 +105,11 @@ def summarise(
     }
 
 
-def plot(path, scene, logs: list[FlightLog], summaries: list[dict]) -> None:
-    """report.png: top-down true scene with hazards, flown paths, plans over time, and the
-    camera with its reliability map at a few moments."""
+def plot(path, scene, logs: list[FlightLog], summaries: list[dict], distance_fn=None) -> None:
+    """report.png: top-down true scene with hazards, flown paths, plans over time; beside it the
+    true clearance and the altitude over the flight (a top-down view cannot tell a box flown over
+    from one flown through); below, the camera with its reliability map at a few moments.
+    ``distance_fn``: (N, 3) -> true signed distance; without it the clearance panel is left out."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -122,9 +124,13 @@ def plot(path, scene, logs: list[FlightLog], summaries: list[dict]) -> None:
         "emitter": "#ff7043",
     }
     snapshots = [snap for log in logs for snap in log.snapshots][:4]
-    fig = plt.figure(figsize=(14, 9 if snapshots else 6), constrained_layout=True)
-    grid = fig.add_gridspec(3 if snapshots else 1, max(4, len(snapshots)))
-    ax = fig.add_subplot(grid[:2, :] if snapshots else grid[0, :])
+    fig = plt.figure(figsize=(18, 9), constrained_layout=True)
+    columns = max(4, len(snapshots))
+    grid = fig.add_gridspec(3 if snapshots else 2, columns + 2)
+    ax = fig.add_subplot(grid[:2, :columns])
+    _plot_timelines(
+        fig.add_subplot(grid[0, columns:]), fig.add_subplot(grid[1, columns:]), logs, distance_fn
+    )
     (x0, y0, _), (x1, y1, _) = scene.bounds
     ax.add_patch(
         Polygon([(x0, y0), (x1, y0), (x1, y1), (x0, y1)], closed=True, fill=False, lw=2, ec="k")
@@ -189,3 +195,36 @@ def plot(path, scene, logs: list[FlightLog], summaries: list[dict]) -> None:
         image_ax.axis("off")
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def _plot_timelines(clearance_ax, altitude_ax, logs: list[FlightLog], distance_fn) -> None:
+    """True clearance (with the vehicle radius: below it is contact) and altitude over time."""
+    for i, log in enumerate(logs):
+        if not log.states:
+            continue
+        t0 = log.goal_sent_ns or log.states[0].stamp_ns
+        t = np.array([(s.stamp_ns - t0) / 1e9 for s in log.states])
+        flown = flown_positions(log)
+        colour = ("#d32f2f", "#1565c0")[i % 2]
+        if distance_fn is not None:
+            # The window summarise() judges: take-off and landing touch the floor by design.
+            end_ns = log.reached_ns or log.land_sent_ns or log.states[-1].stamp_ns
+            stamps = np.array([s.stamp_ns for s in log.states])
+            window = (stamps >= t0) & (stamps <= end_ns)
+            if window.any():
+                clearance_ax.plot(
+                    t[window], distance_fn(flown[window]), color=colour, lw=1.5, label=log.namespace
+                )
+        altitude_ax.plot(t, flown[:, 2], color=colour, lw=1.5, label=log.namespace)
+        for ax in (clearance_ax, altitude_ax):
+            if log.reached_ns is not None:
+                ax.axvline((log.reached_ns - t0) / 1e9, color=colour, ls=":", lw=1)
+    clearance_ax.axhline(VEHICLE_RADIUS_M, color="k", ls="--", lw=1, label="vehicle radius")
+    clearance_ax.set_ylim(bottom=0)
+    title = "true clearance [m], goal sent to reached (dotted)"
+    clearance_ax.set_title(title if distance_fn else "true clearance: not available", fontsize=9)
+    clearance_ax.legend(fontsize=7, loc="upper right")
+    altitude_ax.set_title("altitude [m] over time since the goal [s]", fontsize=9)
+    altitude_ax.set_xlabel("t [s]")
+    for ax in (clearance_ax, altitude_ax):
+        ax.grid(alpha=0.3)

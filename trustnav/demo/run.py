@@ -363,7 +363,7 @@ def run_demo(config: DemoConfig, progress=print) -> list[dict]:
     summary["scene"] = scene.name
     summary["recording"] = str(run_dir / "flight.mcap")
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    plot(run_dir / "report.png", scene, list(watcher.logs.values()), summaries)
+    plot(run_dir / "report.png", scene, list(watcher.logs.values()), summaries, truth.distance)
     return summaries
 
 
