@@ -77,6 +77,10 @@ def test_init_fine_tunes_from_a_checkpoint(tiny_dataset, tmp_path, tiny_config) 
     # A fresh run of its own (one epoch, its own steps) that starts where the base run ended.
     assert [h["epoch"] for h in tuned["history"]] == [1]
     assert tuned["training"]["init_model_id"] == base_card["model_id"]
+    assert [e["model_id"] for e in tuned["lineage"]] == [base_card["model_id"]]
+    assert tuned["lineage"][0]["steps"] == base_card["training"]["steps"]
+    again = fit(_cfg(tmp_path / "again", tiny_config, epochs=1, lr=1e-3, init=tuned_out), data)
+    assert [e["model_id"] for e in again["lineage"]] == [tuned["model_id"], base_card["model_id"]]
     scratch = fit(_cfg(tmp_path / "scratch", tiny_config, epochs=1, lr=1e-3), data)
     assert tuned["history"][0]["val"]["mae"] < scratch["history"][0]["val"]["mae"]
     other = StudentConfig(**{**tiny_config.to_dict(), "decoder_hidden_size": 8})

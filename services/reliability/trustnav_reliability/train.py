@@ -354,7 +354,7 @@ def _fit(cfg: TrainConfig, data: DataSplits, ddp: _Dist) -> dict[str, Any]:
     optimizer = torch.optim.AdamW(module.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
 
     start_epoch, step, history = 0, 0, []
-    init_model_id = None
+    init_lineage = None
     if cfg.init is not None:
         loaded, init_card = load_student(cfg.init)
         if loaded.config != cfg.student:
@@ -363,8 +363,8 @@ def _fit(cfg: TrainConfig, data: DataSplits, ddp: _Dist) -> dict[str, Any]:
                 "(leave --student-config out to use the checkpoint's)"
             )
         student.load_state_dict(loaded.state_dict())
-        init_model_id = init_card.get("model_id")
-        logger.info("starting from the weights of %s (%s)", cfg.init, init_model_id)
+        init_lineage = lineage(init_card)
+        logger.info("starting from the weights of %s (%s)", cfg.init, init_card.get("model_id"))
     if resume is not None:
         tensors, meta = resume
         card = read_card(out_dir)
@@ -452,8 +452,9 @@ def _fit(cfg: TrainConfig, data: DataSplits, ddp: _Dist) -> dict[str, Any]:
                 card = _card(
                     cfg, data, ddp, history, step, time.monotonic() - started, feature_note
                 )
-                if init_model_id is not None:
-                    card["training"]["init_model_id"] = init_model_id
+                if init_lineage is not None:
+                    card["training"]["init_model_id"] = init_lineage[0]["model_id"]
+                    card["lineage"] = init_lineage
                 model_id = save_student(out_dir, student, card)
                 card["model_id"] = model_id
                 opt_tensors, opt_meta = _optimizer_tensors(optimizer)
@@ -464,6 +465,22 @@ def _fit(cfg: TrainConfig, data: DataSplits, ddp: _Dist) -> dict[str, Any]:
                 meta = {"epoch": epoch + 1, "step": step, "history": history, "optimizer": opt_meta}
                 save_train_state(out_dir, opt_tensors, meta)
     return card
+
+
+def lineage(card: dict[str, Any]) -> list[dict[str, Any]]:
+    """What a fine-tuned student was built from, newest first: per earlier run its model id, data,
+    steps, learning rate and final validation metrics (the init's own lineage follows it)."""
+    training = card.get("training", {})
+    data = card.get("data", {})
+    entry = {
+        "model_id": card.get("model_id"),
+        "data": {k: data.get(k) for k in ("directory", "manifest_sha256", "train_samples")},
+        "steps": training.get("steps"),
+        "epochs": training.get("epochs_done"),
+        "lr": training.get("lr"),
+        "val": card.get("metrics", {}).get("val"),
+    }
+    return [entry, *card.get("lineage", [])]
 
 
 def _card(
