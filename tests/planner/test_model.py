@@ -84,6 +84,13 @@ def test_fewer_blocks_per_level_make_a_smaller_net() -> None:
     assert one < two
 
 
+def test_cards_from_before_blocks_per_level_mean_two_blocks() -> None:
+    config = DenoiserConfig(**SMALL, blocks_per_level=2).to_dict()
+    del config["blocks_per_level"]
+    assert DenoiserConfig.from_dict(config).blocks_per_level == 2
+    assert DenoiserConfig.from_dict({**config, "blocks_per_level": 1}).blocks_per_level == 1
+
+
 def test_default_size_is_small() -> None:
     # The 50 ms plan budget on 2 CPU cores rules out the 5M-parameter class.
     assert count_parameters(ConditionalUnet1D(DenoiserConfig())) < 2_000_000

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trustnav.demo.report import FlightLog, plot, summarise
+from trustnav.demo.report import VEHICLE_RADIUS_M, FlightLog, plot, summarise
 from trustnav.supervisor import ServiceEntry, Supervisor, UpConfig
 from trustnav_bus import BusSettings, Node, RequestError
 from trustnav_schemas import keys
@@ -74,8 +74,24 @@ def _vehicle_starts(scene, count: int, start) -> list[tuple[float, float, float]
     return [tuple(base + np.array([0.0, 1.2 * i * (-1) ** i, 0.0])) for i in range(count)]
 
 
-#: [m] the room's faces are pulled in by this much for the gateway's geofence (the planner's radius)
+#: [m] the room's faces are pulled in by this much for the gateway's geofence
 GEOFENCE_MARGIN_M = 0.3
+
+
+def geofences(bounds) -> tuple[dict, dict]:
+    """(gateway, planner) geofence settings for a scene's room ``bounds``. The gateway refuses a
+    plan with a waypoint outside the room less GEOFENCE_MARGIN_M; the planner keeps its vehicle
+    radius from its own fence, so its fence is the gateway's grown by that radius: every plan
+    it may choose then lies inside the gateway's. (With the room itself as the planner's fence,
+    plans 0.2-0.3 m from a wall were made and refused, and the vehicle held in place.)"""
+    (x0, y0, _), (x1, y1, z1) = bounds
+    m, r = GEOFENCE_MARGIN_M, VEHICLE_RADIUS_M
+    gateway = {"geofence_min": [x0 + m, y0 + m, 0.0], "geofence_max": [x1 - m, y1 - m, z1 - m]}
+    planner = {
+        "geofence_min": [x0 + m - r, y0 + m - r, 0.0],  # and off the floor by r
+        "geofence_max": [x1 - m + r, y1 - m + r, z1 - m + r],
+    }
+    return gateway, planner
 
 
 def _services(
@@ -85,16 +101,8 @@ def _services(
     all_ns = json.dumps(namespaces)
     # The gateway's geofence is the scene's room less the vehicle radius: a plan that would leave
     # the room (through a ceiling the map has not seen) is refused.
-    (x0, y0, _), (x1, y1, z1) = json.loads(scene_path.read_text())["bounds"]
-    margin = GEOFENCE_MARGIN_M
-    geofence = {
-        "TRUSTNAV_GATEWAY_SUPERVISOR": json.dumps(
-            {
-                "geofence_min": [x0 + margin, y0 + margin, 0.0],
-                "geofence_max": [x1 - margin, y1 - margin, z1 - margin],
-            }
-        )
-    }
+    gateway_fence, planner_fence = geofences(json.loads(scene_path.read_text())["bounds"])
+    geofence = {"TRUSTNAV_GATEWAY_SUPERVISOR": json.dumps(gateway_fence)}
     entries: list[ServiceEntry] = []
     for i, ns in enumerate(namespaces):
         port = MAVLINK_BASE_PORT + 10 * i + (config.port or 0) % 1000
@@ -132,17 +140,11 @@ def _services(
             )
         )
     shared = {"TRUSTNAV_BUS_NAMESPACES": all_ns}
-    # The planner knows the room's faces too (its own radius keeps it off them), so a wall or a
-    # ceiling the camera has not seen still bounds the plans.
+    # The planner knows the fence too, so a wall or a ceiling the camera has not seen still
+    # bounds the plans.
     planner_env = {
         **shared,
-        "TRUSTNAV_PLANNER_PLANNER": json.dumps(
-            {
-                "route_subgoals": True,
-                "geofence_min": [x0, y0, 0.0],
-                "geofence_max": [x1, y1, z1],
-            }
-        ),
+        "TRUSTNAV_PLANNER_PLANNER": json.dumps({"route_subgoals": True, **planner_fence}),
     }
     entries += [
         ServiceEntry(

@@ -33,8 +33,9 @@ class DenoiserConfig:
     # and torch.compile took minutes to warm up (see bench.py).
     down_dims: tuple[int, ...] = (16, 32, 64)
     # Residual blocks per down and per up level (Diffusion Policy: 2). At these sizes a forward
-    # costs per layer more than per channel, so fewer blocks are the lever on CPU latency.
-    blocks_per_level: int = 2
+    # costs per layer more than per channel: one block per level was ~20 % faster at K=16 for the
+    # same validation loss and test metrics (services/planner/README.md, "Speed").
+    blocks_per_level: int = 1
     kernel_size: int = 5
     n_groups: int = 4  # GroupNorm groups in every conv block
     time_embed_dim: int = 32
@@ -98,7 +99,8 @@ class DenoiserConfig:
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"unknown DenoiserConfig field(s) {sorted(unknown)}")
-        return cls(**data)
+        # Cards written before the field existed describe Diffusion Policy's two blocks per level.
+        return cls(**{"blocks_per_level": 2, **data})
 
 
 @dataclass
