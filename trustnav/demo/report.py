@@ -46,6 +46,12 @@ def flown_positions(
     return np.asarray(rows, dtype=np.float64).reshape(-1, 3)
 
 
+def flight_window(log: FlightLog) -> tuple[int | None, int | None]:
+    """(since_ns, until_ns) of the flight proper, None = open: from the goal to reaching it (or to
+    the landing command if it never did); take-off and landing touch the floor by design."""
+    return log.goal_sent_ns, log.reached_ns or log.land_sent_ns
+
+
 def path_length(points: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
 
@@ -79,10 +85,8 @@ def summarise(
     duration_s: float,
 ) -> dict:
     """The demo's summary.json for one vehicle. ``distance_fn``: (N, 3) -> true signed distance."""
-    # The flight proper: from the goal to reaching it (or to the landing command if it never did);
-    # take-off and landing touch the floor by design.
-    end_ns = log.reached_ns or log.land_sent_ns
-    airborne = flown_positions(log, since_ns=log.goal_sent_ns, until_ns=end_ns)
+    since_ns, until_ns = flight_window(log)
+    airborne = flown_positions(log, since_ns=since_ns, until_ns=until_ns)
     clearance = distance_fn(airborne) if len(airborne) else np.array([np.inf])
     final = flown_positions(log)[-1] if log.states else np.full(3, np.nan)
     flight_s = (
@@ -203,14 +207,18 @@ def _plot_timelines(clearance_ax, altitude_ax, logs: list[FlightLog], distance_f
         if not log.states:
             continue
         t0 = log.goal_sent_ns or log.states[0].stamp_ns
-        t = np.array([(s.stamp_ns - t0) / 1e9 for s in log.states])
+        stamps = np.array([s.stamp_ns for s in log.states])
+        t = (stamps - t0) / 1e9
         flown = flown_positions(log)
         colour = ("#d32f2f", "#1565c0")[i % 2]
         if distance_fn is not None:
-            # The window summarise() judges: take-off and landing touch the floor by design.
-            end_ns = log.reached_ns or log.land_sent_ns or log.states[-1].stamp_ns
-            stamps = np.array([s.stamp_ns for s in log.states])
-            window = (stamps >= t0) & (stamps <= end_ns)
+            # The window summarise() judges.
+            since_ns, until_ns = flight_window(log)
+            window = np.ones(len(stamps), bool)
+            if since_ns is not None:
+                window &= stamps >= since_ns
+            if until_ns is not None:
+                window &= stamps <= until_ns
             if window.any():
                 clearance_ax.plot(
                     t[window], distance_fn(flown[window]), color=colour, lw=1.5, label=log.namespace

@@ -99,8 +99,8 @@ def _services(
 ) -> list[ServiceEntry]:
     namespaces = _namespaces(config.vehicles)
     all_ns = json.dumps(namespaces)
-    # The gateway's geofence is the scene's room less the vehicle radius: a plan that would leave
-    # the room (through a ceiling the map has not seen) is refused.
+    # The gateway refuses a plan that would leave the room (through a ceiling the map has not
+    # seen); the planner's fence matches it (geofences).
     gateway_fence, planner_fence = geofences(json.loads(scene_path.read_text())["bounds"])
     geofence = {"TRUSTNAV_GATEWAY_SUPERVISOR": json.dumps(gateway_fence)}
     entries: list[ServiceEntry] = []

@@ -85,7 +85,7 @@ def train(
     Runs unchanged under torchrun (DDP); writes model.safetensors and model_card.json to --out
     after every epoch, with validation metrics."""
     _setup_logging()
-    from trustnav_reliability.checkpoint import load_student
+    from trustnav_reliability.checkpoint import read_card
     from trustnav_reliability.config import StudentConfig
     from trustnav_reliability.data import AugmentConfig
     from trustnav_reliability.train import TrainConfig, fit, open_data
@@ -96,7 +96,8 @@ def train(
                 _read_json_object(student_config, "--student-config"), str(student_config)
             )
         elif init:
-            student = load_student(init)[0].config
+            # The card's config only: fit() loads and checks the weights.
+            student = StudentConfig.from_dict(read_card(init)["config"], str(init))
         else:
             student = StudentConfig()
         cfg = TrainConfig(
