@@ -5,6 +5,8 @@ import pytest
 
 from trustnav_mapping.config import MappingConfig
 from trustnav_mapping.core import MappingCore
+from trustnav_mapping.fusion import FusedMap
+from trustnav_mapping.observation import Observation
 from trustnav_mapping.synthetic import Box, BoxWorld
 
 EYE = (4.0, 4.3, 1.5)
@@ -156,3 +158,30 @@ def test_points_outside_the_grid_change_nothing():
     np.testing.assert_array_equal(fused.cells, before)
     fused.integrate(Observation(np.zeros(3, np.float32), inside, empty, empty, empty, {}), 2.0)
     assert np.count_nonzero(fused.hard) == 2 and not fused._evidence.any()
+
+
+def test_a_ray_no_surface_bounds_leaves_space_seen_free_free():
+    config = MappingConfig()
+    fused = FusedMap(config)
+    point = np.array([[1.05, 1.05, 1.05]], dtype=np.float32)
+    empty = np.zeros((0, 3), np.float32)
+    fused.ensure_contains(np.zeros(3, dtype=np.int64), np.array(config.local_shape))
+    for stamp in (1.0, 2.0):  # seen empty twice through reliable pixels
+        fused.integrate(Observation(np.zeros(3, np.float32), empty, empty, empty, point, {}), stamp)
+    cell = fused.flat_index(point)
+    assert fused.hard.reshape(-1)[cell] == pytest.approx(-2 * config.log_odds_miss)
+
+    def guess(is_open: bool) -> Observation:
+        flag = np.array([is_open])
+        return Observation(np.zeros(3, np.float32), empty, point, empty, empty, {}, flag, flag[:0])
+
+    fused.integrate(guess(is_open=True), 3.0)
+    assert fused.hard.reshape(-1)[cell] == pytest.approx(-2 * config.log_odds_miss)
+    fused.integrate(guess(is_open=False), 4.0)  # a slab a seen surface bounds still marks it
+    assert fused.hard.reshape(-1)[cell] > -2 * config.log_odds_miss
+    paper = FusedMap(MappingConfig(open_ray_free_below=None))
+    paper.cells[:] = fused.cells
+    paper.origin_index = fused.origin_index
+    before = paper.hard.reshape(-1)[cell].copy()
+    paper.integrate(guess(is_open=True), 5.0)
+    assert paper.hard.reshape(-1)[cell] > before

@@ -5,7 +5,13 @@ import pytest
 from pydantic import ValidationError
 
 from trustnav_mapping.config import MappingConfig
-from trustnav_mapping.observation import observe, ray_strides, virtual_start_depths
+from trustnav_mapping.observation import (
+    fit_plane,
+    observe,
+    ray_strides,
+    virtual_depth_ranges,
+    virtual_start_depths,
+)
 from trustnav_mapping.synthetic import intrinsics_for, look_at
 
 
@@ -121,8 +127,11 @@ def test_virtual_points_begin_before_the_surface_around_their_region():
     start = virtual_start_depths(depth, unreliable, ~unreliable, 0.3, 0.5, 2)
     assert np.allclose(start[16:32, 20:44], 2.5)  # the wall at 3 m less the margin
     assert np.allclose(start[~unreliable], 0.3)
-    obs = observe(MappingConfig(), depth, intrinsics_for(64, 48), np.eye(4), m)
+    obs = observe(
+        MappingConfig(virtual_start="border"), depth, intrinsics_for(64, 48), np.eye(4), m
+    )
     assert obs.virtual_hard[:, 2].min() >= 2.5 - 1e-5
+    assert obs.virtual_hard[:, 2].max() == pytest.approx(5.0)  # to far_m
     paper = observe(
         MappingConfig(virtual_start="near"), depth, intrinsics_for(64, 48), np.eye(4), m
     )
@@ -169,3 +178,71 @@ def test_a_region_cut_by_the_image_edge_is_trusted_only_where_it_stands_on_seen_
     cut[20:, 10:40] = True  # a pane whose foot lies below the view: its border may be far behind
     start = virtual_start_depths(depth, cut, ~cut, 0.3, 0.5, 2)
     assert np.allclose(start[20:, 10:40], 0.3)
+
+
+def test_a_region_in_a_plane_becomes_a_slab_about_that_plane():
+    depth, m = _window_scene()
+    config = MappingConfig()
+    assert config.virtual_start == "plane"
+    obs = observe(config, depth, intrinsics_for(64, 48), np.eye(4), m)
+    # The wall at z = 3 holds the window: the slab runs 0.3 m in front of it to 0.3 m behind it.
+    z = obs.virtual_hard[:, 2]
+    assert z.min() >= 3.0 - config.plane_margin_m - 1e-4
+    assert z.max() <= 3.0 + config.plane_thickness_m + 1e-4
+    assert len(z) and not obs.hard_open.any()
+
+
+def _floor_view(w: int = 64, h: int = 48):
+    """A camera 1.2 m above a floor, pitched 40 degrees down; a glossy patch in the middle."""
+    K = intrinsics_for(w, h)
+    pitch = np.radians(40.0)
+    # camera optical frame: z forward and down, y down; the floor normal in it
+    normal = np.array([0.0, -np.cos(pitch), -np.sin(pitch)])  # points up, to the camera
+    fx, fy, cx, cy = K
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    rays = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u, dtype=float)], axis=-1)
+    along = rays @ normal  # < 0 where the ray descends to the floor
+    depth = np.where(along < 0, -1.2 / np.minimum(along, -1e-9), np.nan).astype(np.float32)
+    m = np.ones((h, w), dtype=np.float32)
+    m[20:34, 16:48] = 0.0
+    return depth, m, K, normal
+
+
+def test_a_glossy_floor_patch_stays_on_the_floor():
+    depth, m, K, normal = _floor_view()
+    config = MappingConfig()
+    obs = observe(config, depth, K, np.eye(4), m)
+    height = obs.virtual_hard.astype(np.float64) @ normal + 1.2  # above the floor [m]
+    assert len(height) and height.max() <= config.plane_margin_m + 0.02
+    assert height.min() >= -config.plane_thickness_m - 0.02
+    # The border rule walls off the air above the patch along its rays.
+    border = observe(MappingConfig(virtual_start="border"), depth, K, np.eye(4), m)
+    assert (border.virtual_hard.astype(np.float64) @ normal + 1.2).max() > 0.5
+
+
+def test_fit_plane_refuses_lines_and_corners():
+    rng = np.random.default_rng(0)
+    tolerance = np.full(400, 0.03)
+    flat = np.c_[rng.uniform(-1, 1, (400, 2)), np.full(400, 3.0)] + rng.normal(0, 0.005, (400, 3))
+    normal, offset = fit_plane(flat, tolerance, 0.85, 0.1)
+    assert abs(normal[2]) == pytest.approx(1.0, abs=1e-2) and offset == pytest.approx(
+        -3.0, abs=0.02
+    )
+    line = np.c_[rng.uniform(-1, 1, 400), np.full(400, 0.5), np.full(400, 3.0)]
+    assert fit_plane(line, tolerance, 0.85, 0.1) is None  # the foot of a pane fixes no plane
+    corner = flat.copy()
+    corner[200:, 2] = 3.0 + corner[200:, 0] + 1.0  # half on a second, inclined plane
+    assert fit_plane(corner, tolerance, 0.85, 0.1) is None
+    assert fit_plane(flat[:5], tolerance[:5], 0.85, 0.1) is None
+
+
+def test_regions_whose_ring_is_not_one_plane_keep_the_border_rule():
+    depth, m = _window_scene()
+    depth[:24] = 4.0  # the wall above the window steps back: its ring spans two planes
+    unreliable = m <= 0.6
+    trusted = ~unreliable
+    config = MappingConfig()
+    start, end = virtual_depth_ranges(config, depth, intrinsics_for(64, 48), 1, unreliable, trusted)
+    border = virtual_start_depths(depth, unreliable, trusted, 0.3, 0.5, 3)
+    np.testing.assert_allclose(start[unreliable], border[unreliable])
+    assert np.all(np.isinf(end[unreliable]))

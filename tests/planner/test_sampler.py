@@ -128,3 +128,30 @@ def test_one_guidance_step_moves_no_waypoint_further_than_the_cap(representation
     # towards the goal: the end point's lateral offset shrinks, it does not overshoot
     end = sampler.normalizer.decode(x0_hat - step)[0, -1]
     assert 0.0 < float(end[1]) <= 0.3 + 1e-4
+
+
+@pytest.mark.parametrize("backend", ["onnx", "trace"])
+@pytest.mark.parametrize("context", [(True, True), (True, False), (False, False)])
+def test_every_backend_predicts_the_eager_network(backend: str, context: tuple) -> None:
+    use_image, use_reliability = context
+    cfg = tiny_denoiser_config(horizon=H, use_image=use_image, use_reliability=use_reliability)
+    torch.manual_seed(0)
+    model = ConditionalUnet1D(cfg).eval()
+    lines = torch.stack([_straight_line(), _straight_line(length=2.0)]).numpy()
+    normalizer = Normalizer.fit(lines, "ego")
+    schedule = NoiseScheduleConfig(num_train_timesteps=50)
+    sampler = GuidedSampler(model, normalizer, schedule, SamplerConfig(backend=backend))
+    with torch.no_grad():
+        ctx = model.encode_context(
+            torch.randn(1, cfg.n_image_tokens, cfg.image_token_dim) if use_image else None,
+            torch.randn(1, cfg.n_reliability_tokens, cfg.reliability_token_dim)
+            if use_reliability
+            else None,
+        )
+        x, v0, goal = torch.randn(5, H, 3), torch.randn(1, 3), torch.randn(1, 3)
+        for t in (3, 40):  # one export per shape serves every timestep
+            t_tensor = torch.tensor([t])
+            expected = model(x, t_tensor, v0, goal, ctx)
+            got = sampler._network(x, t_tensor, v0, goal, ctx)
+            torch.testing.assert_close(got, expected, atol=1e-4, rtol=1e-4)
+    assert sampler.backend == backend and len(sampler._compiled) == 1

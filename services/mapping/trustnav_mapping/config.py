@@ -60,17 +60,48 @@ class MappingConfig(BaseModel):
     virtual_step_m: float = Field(
         0.0, ge=0.0, description="spacing of virtual points along a ray; 0 = one voxel [m]"
     )
-    virtual_start: Literal["border", "near"] = Field(
-        "border",
-        description="where an unreliable pixel's virtual points begin: 'near' at near_m (the "
-        "paper's whole ray); 'border' virtual_margin_m before the nearest reliable depth around "
-        "its unreliable region (whole ray when the region touches the image edge)",
+    virtual_start: Literal["plane", "border", "near"] = Field(
+        "plane",
+        description="where an unreliable pixel's virtual points go: 'near' from near_m to far_m "
+        "(the paper's whole ray); 'border' from virtual_margin_m before the nearest reliable "
+        "depth around its unreliable region to far_m (whole ray when the region touches the "
+        "image edge); 'plane' a slab about the plane fitted to the reliable ring around its "
+        "region (plane_margin_m in front, plane_thickness_m behind), 'border' where the ring "
+        "is not one plane",
     )
     virtual_margin_m: float = Field(
         0.5, ge=0.0, description="'border' start: this far before the surrounding surface [m]"
     )
     virtual_border_px: int = Field(
-        3, ge=1, description="'border' start: width of the ring read around a region [px]"
+        3, ge=1, description="'border' and 'plane': width of the ring read around a region [px]"
+    )
+    plane_margin_m: float = Field(
+        0.1,
+        ge=0.0,
+        description="'plane': the slab begins this far in front of the plane (its fit holds to a "
+        "few centimetres; the planner keeps its own radius and margin) [m]",
+    )
+    plane_thickness_m: float = Field(
+        0.2,
+        ge=0.0,
+        description="'plane': the slab ends this far behind the plane (a voxel or more, so that "
+        "the ESDF sees a solid) [m]",
+    )
+    plane_tolerance_m: float = Field(
+        0.03,
+        gt=0.0,
+        description="'plane': a ring point is on the plane within this plus "
+        "plane_tolerance_per_m2 times its squared depth (stereo error grows with depth squared) [m]",
+    )
+    plane_tolerance_per_m2: float = Field(0.01, ge=0.0, description="see plane_tolerance_m [1/m]")
+    plane_min_inliers: float = Field(
+        0.85, gt=0.0, le=1.0, description="'plane': share of the ring that must lie on the plane"
+    )
+    plane_min_spread_m: float = Field(
+        0.1,
+        gt=0.0,
+        description="'plane': the ring must spread this far (standard deviation) along both axes "
+        "of the plane; a ring along one line (the foot of a pane) does not fix its plane [m]",
     )
 
     # --- log-odds occupancy ----------------------------------------------------------------
@@ -84,6 +115,13 @@ class MappingConfig(BaseModel):
     weight_depth: float = Field(1.0, gt=0.0, description="hit weight of a measured depth point")
     weight_virtual: float = Field(1.0, gt=0.0, description="hit weight of a virtual hard point")
     weight_soft: float = Field(1.0, gt=0.0, description="hit weight of a soft-layer point")
+    open_ray_free_below: float | None = Field(
+        -0.8,
+        description="a virtual point on a ray no seen surface bounds (it begins at near_m) "
+        "leaves a voxel the map holds at or below this log-odds free (-0.8: seen empty through "
+        "reliable pixels twice more than solid); None: such points mark every voxel, as the "
+        "paper's rule does",
+    )
     surface_margin_m: float = Field(
         0.15, ge=0.0, description="free-space carving stops this short of the measured depth [m]"
     )

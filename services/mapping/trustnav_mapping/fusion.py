@@ -133,11 +133,18 @@ class FusedMap:
         # Later writes win: the order of the clouds is the order of precedence. Points outside
         # the grid all write one spare byte past its end, cleared again before the scan.
         spare = self.cells[..., 0].size
-        for code, cloud in enumerate(
-            (obs.free_points, obs.virtual_soft, obs.virtual_hard, obs.depth_points), start=1
-        ):
+        clouds = (
+            (obs.free_points, None, 0),
+            (obs.virtual_soft, obs.soft_open, 1),
+            (obs.virtual_hard, obs.hard_open, 0),
+            (obs.depth_points, None, 0),
+        )
+        for code, (cloud, is_open, layer) in enumerate(clouds, start=1):
             if len(cloud) and self.origin_index is not None:
-                evidence[self._cell_index(cloud, spare, clamp=False)] = code
+                index = self._cell_index(cloud, spare, clamp=False)
+                if is_open is not None and c.open_ray_free_below is not None:
+                    index = self._drop_known_free(index, is_open, layer, spare)
+                evidence[index] = code
         evidence[spare] = 0
         touched = _nonzero_bytes(evidence)  # unique and sorted: the updates below run in order
         codes = evidence[touched]
@@ -164,6 +171,19 @@ class FusedMap:
         cell = np.dtype((np.void, cells.itemsize * 3))
         cells.view(cell).reshape(-1)[touched] = current.view(cell).reshape(-1)
         self.decay(stamp_s)
+
+    def _drop_known_free(
+        self, index: np.ndarray, is_open: np.ndarray, layer: int, spare: int
+    ) -> np.ndarray:
+        """The cell indices of a virtual cloud less those of open-ray points (is_open) in cells
+        the map holds as free (log-odds of ``layer`` at or below config.open_ray_free_below): a ray no
+        seen surface bounds says only that something may lie along it, and space seen empty
+        through reliable pixels before says where it does not."""
+        candidate = is_open & (index != spare)
+        value = self.cells.reshape(-1, 3)[index[candidate], layer]
+        drop = np.zeros(len(index), dtype=bool)
+        drop[candidate] = value <= np.float32(self.config.open_ray_free_below)
+        return index[~drop]
 
     def decay(self, now_s: float) -> None:
         """Forget voxels last observed more than decay_s ago. Swept every decay_s / 10 of map time,

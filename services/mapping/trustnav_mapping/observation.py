@@ -11,6 +11,7 @@ given) may carve free space, so an unreliable reading never clears an obstacle. 
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +37,10 @@ class Observation:
     free_points: np.ndarray
     #: pixels (after striding) per class: "hard", "soft", "reliable", "invalid_depth"
     pixel_counts: dict[str, int]
+    #: bool (N,) per virtual point: on a ray that no seen surface bounds (it begins at near_m), a
+    #: guess the map's free space may overrule (FusedMap.integrate); None = none are
+    hard_open: np.ndarray | None = None
+    soft_open: np.ndarray | None = None
 
 
 def reliability_as_float(reliability: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -111,26 +116,31 @@ def observe(
     )
     rotation = np.ascontiguousarray(T[:3, :3].T, dtype=np.float32)
     virtual_hard = virtual_soft = free = np.zeros((0, 3), dtype=np.float32)
+    hard_open = soft_open = np.zeros(0, dtype=bool)
     if m is not None:
         code = np.take(
             (hard.view(np.uint8) | (soft.view(np.uint8) << 1)).reshape(-1), samples.pixel
         )
         virtual = np.flatnonzero(code)
-        if config.virtual_start == "border":
-            start = virtual_start_depths(
-                d,
-                hard | soft,
-                reliable & finite,
-                config.near_m,
-                config.virtual_margin_m,
-                config.virtual_border_px,
+        is_open = np.ones(len(virtual), dtype=bool)
+        if config.virtual_start != "near":
+            start, end = virtual_depth_ranges(
+                config, d, intrinsics, base, hard | soft, reliable & finite
             )
-            # Samples before their region's surface are no evidence.
+            # Samples before their region's surface (or past its slab) are no evidence.
             pixel = np.take(samples.pixel, virtual)
-            virtual = virtual[np.take(samples.depth, virtual) >= np.take(start.reshape(-1), pixel)]
+            sample_depth = np.take(samples.depth, virtual)
+            pixel_start = np.take(start.reshape(-1), pixel)
+            keep = sample_depth >= pixel_start
+            if end is not None:
+                keep &= sample_depth <= np.take(end.reshape(-1), pixel)
+            # A ray no surface bounds: its points begin at near_m.
+            is_open = (pixel_start <= np.float32(config.near_m))[keep]
+            virtual = virtual[keep]
         kind = np.take(code, virtual)
         virtual_hard = samples.points(virtual[kind == 1], rotation, origin)
         virtual_soft = samples.points(virtual[kind == 2], rotation, origin)
+        hard_open, soft_open = is_open[kind == 1], is_open[kind == 2]
     if clear_free_space:
         # Carve up to a margin short of the surface, or to far_m for longer readings.
         limit = np.minimum(d - np.float32(config.surface_margin_m), np.float32(config.far_m))
@@ -149,7 +159,180 @@ def observe(
             "reliable": int(reliable.sum()),
             "invalid_depth": int((~finite).sum()),
         },
+        hard_open=hard_open,
+        soft_open=soft_open,
     )
+
+
+def virtual_depth_ranges(
+    config: MappingConfig,
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    base: int,
+    unreliable: np.ndarray,
+    trusted: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """(start, end) float32 (h, w): the z-depths [m] between which each pixel's virtual points
+    lie on the base grid (depth = subsample(image, base)); end None means far_m everywhere.
+    'border': virtual_start_depths. 'plane': plane_slabs where a region's ring is one plane,
+    'border' elsewhere."""
+    regions = unreliable_regions(unreliable, trusted, config.virtual_border_px)
+    start = virtual_start_depths(
+        depth,
+        unreliable,
+        trusted,
+        config.near_m,
+        config.virtual_margin_m,
+        config.virtual_border_px,
+        regions=regions,
+    )
+    if config.virtual_start != "plane" or regions.count == 0:
+        return start, None
+    slab_start, slab_end = plane_slabs(config, depth, _PixelRays(intrinsics, base), regions)
+    fitted = np.isfinite(slab_start)
+    end = np.where(fitted, slab_end, np.float32(np.inf))
+    return np.where(fitted, slab_start, start), end
+
+
+@dataclass(frozen=True)
+class _PixelRays:
+    """Camera-frame rays (z = 1) of pixels of an image thinned by ``base`` (subsample)."""
+
+    intrinsics: Intrinsics
+    base: int
+
+    def __call__(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        fx, fy, cx, cy = self.intrinsics
+        first = self.base // 2 if self.base > 1 else 0
+        rays = np.ones((len(rows), 3), dtype=np.float32)
+        rays[:, 0] = (first + self.base * cols - cx) / fx
+        rays[:, 1] = (first + self.base * rows - cy) / fy
+        return rays
+
+
+@dataclass(frozen=True)
+class Regions:
+    """The 8-connected regions of unreliable pixels and the trusted ring around each.
+
+    labels: int (h, w), 0 outside, 1..count inside; ring: bool (h, w) trusted pixels outside
+    every region within border_px of one; around: int (h, w) the (highest-numbered) region within
+    border_px of each pixel, 0 if none."""
+
+    labels: np.ndarray
+    count: int
+    ring: np.ndarray
+    around: np.ndarray
+
+
+def unreliable_regions(unreliable: np.ndarray, trusted: np.ndarray, border_px: int) -> Regions:
+    """Label the unreliable regions and find the ring of trusted pixels around each."""
+    from scipy import ndimage
+
+    labels, count = ndimage.label(unreliable, structure=np.ones((3, 3), dtype=bool))
+    if count == 0:
+        return Regions(labels, 0, np.zeros(unreliable.shape, dtype=bool), labels)
+    around = ndimage.maximum_filter(labels, size=2 * border_px + 1, mode="constant")
+    ring = trusted & (labels == 0) & (around > 0)
+    return Regions(labels, int(count), ring, around)
+
+
+def plane_slabs(
+    config: MappingConfig,
+    depth: np.ndarray,
+    rays: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    regions: Regions,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(start, end) float32 (h, w) z-depths [m] of each region pixel's slab, NaN where none.
+
+    A pane, a mirror, a glossy floor or a glare patch lies in the plane of the surface around it:
+    the wall that holds a window, the frame of a mirror, the floor itself. Where a region's ring
+    of trusted depth is one plane (fit_plane), the region's virtual points fill the slab from
+    plane_margin_m in front of that plane to plane_thickness_m behind it, measured along its
+    normal: bounded in space, so a glossy floor no longer fills the air above it and the space
+    behind a window is not walled off to far_m. rays(rows, cols): float32 (N, 3) camera-frame
+    rays (z = 1) of those pixels. Regions whose ring is not one plane, or pixels whose ray meets the plane
+    behind the camera or before near_m, get NaN (the caller keeps its other rule there)."""
+    start = np.full(depth.shape, np.nan, dtype=np.float32)
+    end = np.full(depth.shape, np.nan, dtype=np.float32)
+    ring_rows, ring_cols = np.nonzero(regions.ring)
+    ring_label = regions.around[ring_rows, ring_cols]
+    ring_depth = depth[ring_rows, ring_cols].astype(np.float32)
+    ring_points = rays(ring_rows, ring_cols) * ring_depth[:, None]
+    tolerance = config.plane_tolerance_m + config.plane_tolerance_per_m2 * ring_depth**2
+    inside = np.flatnonzero(regions.labels)
+    inside_label = regions.labels.reshape(-1)[inside]
+    ring_groups = _groups(ring_label, regions.count)
+    inside_groups = _groups(inside_label, regions.count)
+    width = depth.shape[1]
+    for label in range(1, regions.count + 1):
+        members = ring_groups[label]
+        plane = fit_plane(
+            ring_points[members],
+            tolerance[members],
+            config.plane_min_inliers,
+            config.plane_min_spread_m,
+        )
+        if plane is None:
+            continue
+        normal, offset = plane
+        pixel = inside[inside_groups[label]]
+        # d(normal distance)/d(z-depth) along each pixel's ray, < 0 towards the plane
+        slope = rays(*np.divmod(pixel, width)) @ normal
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = offset / slope
+        ok = (slope < -1e-6) & (t > config.near_m) & (t <= config.max_depth_m)
+        pixel, slope, t = pixel[ok], slope[ok], t[ok]
+        start.reshape(-1)[pixel] = np.maximum(t + config.plane_margin_m / slope, config.near_m)
+        end.reshape(-1)[pixel] = t - config.plane_thickness_m / slope
+    return start, end
+
+
+def _groups(labels: np.ndarray, count: int) -> list[np.ndarray]:
+    """Indices into ``labels`` of each label 0..count (one stable sort instead of count scans)."""
+    order = np.argsort(labels, kind="stable")
+    bounds = np.searchsorted(labels[order], np.arange(count + 2))
+    return [order[bounds[i] : bounds[i + 1]] for i in range(count + 1)]
+
+
+#: fewest ring points a plane is fitted to
+MIN_PLANE_POINTS = 12
+
+
+def fit_plane(
+    points: np.ndarray, tolerance: np.ndarray, min_inliers: float, min_spread_m: float
+) -> tuple[np.ndarray, float] | None:
+    """The plane through a ring of camera-frame points, or None when they do not make one.
+
+    Least squares, refitted on the points within ``tolerance`` (per point [m]) of it until the
+    set settles. None when fewer than min_inliers of the points lie on it, when the inliers
+    spread less than min_spread_m (standard deviation) along either axis of the plane (a line
+    of points fixes no plane), or when it passes within a millimetre of the camera. Returns
+    (unit normal, offset) with normal . x = offset < 0: the camera is on the positive side."""
+    if len(points) < MIN_PLANE_POINTS:
+        return None
+    points = np.asarray(points, dtype=np.float64)
+    inlier = np.ones(len(points), dtype=bool)
+    for _ in range(4):
+        chosen = points[inlier]
+        if len(chosen) < MIN_PLANE_POINTS:
+            return None
+        centroid = chosen.mean(axis=0)
+        _, singular, axes = np.linalg.svd(chosen - centroid, full_matrices=False)
+        normal = axes[2]
+        settled = np.abs((points - centroid) @ normal) <= tolerance
+        if np.array_equal(settled, inlier):
+            break
+        inlier = settled
+    if inlier.mean() < min_inliers:
+        return None
+    if singular[1] / np.sqrt(len(chosen)) < min_spread_m:
+        return None
+    offset = float(normal @ centroid)
+    if offset > 0:
+        normal, offset = -normal, -offset
+    if offset > -1e-3:
+        return None
+    return normal.astype(np.float32), offset
 
 
 def virtual_start_depths(
@@ -159,6 +342,7 @@ def virtual_start_depths(
     near_m: float,
     margin_m: float,
     border_px: int,
+    regions: Regions | None = None,
 ) -> np.ndarray:
     """float32 (h, w): the z-depth [m] at which each pixel's virtual points begin.
 
@@ -170,16 +354,13 @@ def virtual_start_depths(
     front of the surface stays free. A region cut by the image edge (part of its border unseen)
     is trusted only in columns with a ring pixel below it (it stands on something seen, like a
     glass wall on the floor); its other columns, regions without a trusted ring, and every pixel
-    outside the regions keep the whole ray from near_m, as the paper places them."""
-    from scipy import ndimage
-
+    outside the regions keep the whole ray from near_m, as the paper places them. regions:
+    unreliable_regions(unreliable, trusted, border_px), when the caller has it already."""
     near = np.float32(near_m)
-    labels, n = ndimage.label(unreliable, structure=np.ones((3, 3), dtype=bool))
+    regions = regions or unreliable_regions(unreliable, trusted, border_px)
+    labels, n, ring, around = regions.labels, regions.count, regions.ring, regions.around
     if n == 0:
         return np.full(depth.shape, near)
-    # A ring pixel is read for the (highest-numbered) region within border_px of it.
-    around = ndimage.maximum_filter(labels, size=2 * border_px + 1, mode="constant")
-    ring = trusted & (labels == 0) & (around > 0)
     ring_rows, ring_cols = np.nonzero(ring)
     ring_label = around[ring_rows, ring_cols]
     ring_depth = depth[ring_rows, ring_cols].astype(np.float32)

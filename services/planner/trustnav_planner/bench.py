@@ -127,13 +127,15 @@ def run_bench(
     repeats: int = 20,
     warmup: int = 3,
     threads: int = 1,
+    backend: str = "onnx",
 ) -> BenchResult:
-    """Time ``repeats`` default plans and as many warm-started fast replans 0.1 s later."""
+    """Time ``repeats`` default plans and as many warm-started fast replans 0.1 s later, the
+    denoiser run by ``backend`` (SamplerConfig.backend)."""
     torch.set_flush_denormal(True)
     checkpoint = (
         load_checkpoint(checkpoint_dir) if checkpoint_dir is not None else random_checkpoint()
     )
-    sampler = SamplerConfig(num_candidates=k, steps=steps, fast_steps=fast_steps)
+    sampler = SamplerConfig(num_candidates=k, steps=steps, fast_steps=fast_steps, backend=backend)
     planner = Planner(
         checkpoint, PlannerConfig(sampler=sampler, threads=threads, seed=0), planner_id="bench"
     )

@@ -148,6 +148,14 @@ def bench(
     ] = 4,
     repeats: Annotated[int, typer.Option("--repeats", min=2, help="Timed plans per setting.")] = 20,
     threads: Annotated[int, typer.Option("--threads", min=1, help="torch intra-op threads.")] = 1,
+    backend: Annotated[
+        str,
+        typer.Option(
+            "--backend",
+            help="What runs the denoiser: onnx (ONNX Runtime, the default), trace (TorchScript) "
+            "or eager.",
+        ),
+    ] = "onnx",
     quality_data: Annotated[
         Path | None,
         typer.Option(
@@ -174,14 +182,24 @@ def bench(
     chosen-candidate costs on the benchmark scene) goes to stderr."""
     _setup_logging()
     from trustnav_planner.bench import run_bench
+    from trustnav_planner.sampler import BACKENDS
 
+    if backend not in BACKENDS:
+        raise typer.BadParameter(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     result = run_bench(
-        checkpoint, k=k, steps=steps, fast_steps=fast_steps, repeats=repeats, threads=threads
+        checkpoint,
+        k=k,
+        steps=steps,
+        fast_steps=fast_steps,
+        repeats=repeats,
+        threads=threads,
+        backend=backend,
     )
     logger.info(
-        "denoiser parameters: %d, threads: %d, CPU time per default plan: p50 %.1f ms",
+        "denoiser parameters: %d, threads: %d, backend: %s, CPU time per default plan: p50 %.1f ms",
         result.parameters,
         threads,
+        backend,
         sorted(result.default_cpu_ms)[len(result.default_cpu_ms) // 2],
     )
     for name, costs in result.quality.items():

@@ -9,10 +9,14 @@ the denoised state x_{t-1}.
 
 from __future__ import annotations
 
+import functools
+import importlib.util
+import io
 import logging
 import math
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import torch
@@ -25,7 +29,7 @@ from trustnav_planner.representation import Normalizer, positions_grad_to_state_
 logger = logging.getLogger(__name__)
 
 BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
-BACKENDS = ("trace", "eager")
+BACKENDS = ("onnx", "trace", "eager")
 
 
 @dataclass
@@ -86,10 +90,12 @@ class SamplerConfig:
     # leave it, bounded so that a poor epsilon at high noise (x0_hat = (x_t - ...) / sqrt(abar_t),
     # abar_t ~ 0) cannot fling waypoints hundreds of metres away.
     clip_sample_range: float = 1.5
-    # "trace": the denoiser is run through torch.jit.trace (traced once per batch shape, ~1-3 s);
-    # it halved the CPU time of a forward at K=16 against eager, whose per-module Python overhead
-    # dominates at these sizes. "eager": plain module calls.
-    backend: str = "trace"
+    # "onnx": the denoiser is exported to ONNX once per batch shape (~1-2 s) and run by ONNX
+    # Runtime on the CPU, about half the time of a traced forward at K=16 here; it falls back to
+    # "trace" (with a warning) where onnxruntime is not installed. "trace": torch.jit.trace, which
+    # in turn halved eager's time, whose per-module Python overhead dominates at these sizes.
+    # "eager": plain module calls (any device, and what the tests' analytic denoisers need).
+    backend: str = "onnx"
     costs: CostConfig = field(default_factory=CostConfig)
 
     def __post_init__(self) -> None:
@@ -173,7 +179,8 @@ class GuidedSampler:
         self.model = model.eval()
         # callable (x, t, v0, goal, context) -> eps; tests swap in an analytic denoiser
         self.denoise = self._network
-        self._traced: dict[tuple, torch.jit.ScriptModule] = {}
+        # the traced or exported denoiser per input shapes (see _network)
+        self._compiled: dict[tuple, Callable[..., torch.Tensor]] = {}
         self.normalizer = normalizer
         self.config = config
         self.scheduler = schedule.ddim(config.clip_sample_range)
@@ -191,7 +198,8 @@ class GuidedSampler:
         goal: torch.Tensor,
         context: ObservationContext,
     ) -> torch.Tensor:
-        if self.config.backend == "eager":
+        backend = self.backend
+        if backend == "eager":
             return self.model(x, t, v0, goal, context)
         kv = [p for pair in (context.image, context.reliability) if pair is not None for p in pair]
         key = (
@@ -201,25 +209,32 @@ class GuidedSampler:
             context.reliability is not None,
             tuple(tuple(p.shape) for p in kv),
         )
-        traced = self._traced.get(key)
-        if traced is None:
+        compiled = self._compiled.get(key)
+        if compiled is None:
             wrapper = _FlatContext(
                 self.model, context.image is not None, context.reliability is not None
             )
             start = time.perf_counter()
-            with warnings.catch_warnings():
-                # The shape branches it warns about are fixed per cache key by construction.
-                warnings.simplefilter("ignore", torch.jit.TracerWarning)
-                # Deprecated in favour of torch.compile, which took ~150 s to warm up here.
-                warnings.simplefilter("ignore", DeprecationWarning)
-                traced = torch.jit.trace(wrapper, (x, t, v0, goal, *kv), check_trace=False)
+            inputs = (x, t, v0, goal, *kv)
+            compiled = (
+                _export_onnx(wrapper, inputs) if backend == "onnx" else _trace(wrapper, inputs)
+            )
             logger.info(
-                "traced the denoiser for batch %s in %.1f s",
+                "%s the denoiser for batch %s in %.1f s",
+                "exported (ONNX)" if backend == "onnx" else "traced",
                 tuple(x.shape),
                 time.perf_counter() - start,
             )
-            self._traced[key] = traced
-        return traced(x, t, v0, goal, *kv)
+            self._compiled[key] = compiled
+        return compiled(x, t, v0, goal, *kv)
+
+    @property
+    def backend(self) -> str:
+        """The backend that runs the denoiser: config.backend, or "trace" for "onnx" where
+        onnxruntime is missing."""
+        if self.config.backend == "onnx" and not _onnxruntime_available():
+            return "trace"
+        return self.config.backend
 
     def timesteps(self, fast: bool, warm: bool) -> list[int]:
         """The DDIM timesteps of a plan. A warm start keeps the last ``fast_steps`` of a schedule
@@ -337,6 +352,65 @@ class GuidedSampler:
             norm = torch.cumsum(step_m, dim=-2).norm(dim=-1).amax(dim=-1)[..., None, None]
         step_m = step_m * torch.clamp(cfg.max_guidance_step_m / norm.clamp_min(1e-12), max=1.0)
         return step_m * self._to_normalized
+
+
+def _trace(
+    wrapper: torch.nn.Module, inputs: tuple[torch.Tensor, ...]
+) -> Callable[..., torch.Tensor]:
+    with warnings.catch_warnings():
+        # The shape branches it warns about are fixed per cache key by construction.
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        # Deprecated in favour of torch.compile, which took ~150 s to warm up here.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return torch.jit.trace(wrapper, inputs, check_trace=False)
+
+
+@functools.cache
+def _onnxruntime_available() -> bool:
+    if importlib.util.find_spec("onnxruntime") is None:
+        logger.warning("onnxruntime is not installed: the denoiser runs traced (slower on CPU)")
+        return False
+    return True
+
+
+def _export_onnx(
+    wrapper: torch.nn.Module, inputs: tuple[torch.Tensor, ...]
+) -> Callable[..., torch.Tensor]:
+    """The denoiser exported for these input shapes and run by ONNX Runtime on the CPU with as
+    many threads as torch uses: a callable with the traced denoiser's signature."""
+    import onnxruntime as ort
+
+    names = [f"input_{i}" for i in range(len(inputs))]
+    buffer = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(
+            wrapper,
+            inputs,
+            buffer,
+            input_names=names,
+            output_names=["eps"],
+            opset_version=18,
+            dynamo=False,
+        )
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = torch.get_num_threads()
+    options.inter_op_num_threads = 1
+    options.log_severity_level = 3  # warnings about unused initialisers are noise here
+    session = ort.InferenceSession(buffer.getvalue(), options, providers=["CPUExecutionProvider"])
+    # Inputs the graph folded away (none today) are not fed.
+    wanted = {i.name for i in session.get_inputs()}
+
+    def run(*tensors: torch.Tensor) -> torch.Tensor:
+        feed = {
+            name: tensor.detach().cpu().contiguous().numpy()
+            for name, tensor in zip(names, tensors, strict=True)
+            if name in wanted
+        }
+        return torch.from_numpy(session.run(None, feed)[0])
+
+    return run
 
 
 class _FlatContext(torch.nn.Module):
