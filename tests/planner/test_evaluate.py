@@ -1,6 +1,7 @@
 """The offline evaluation: metric functions on hand-made trajectories in a hand-made scene, the
 checkpoint checks, and one end-to-end `eval planner` run on a tiny dataset with tiny random models."""
 
+import csv
 import json
 import math
 
@@ -248,6 +249,11 @@ def test_eval_cli_end_to_end(tmp_path, eval_dataset, tiny_checkpoints) -> None:
     tables = (out / "tables.md").read_text()
     assert "Table 1" in tables and "Table 2" in tables and "| classical-depth |" in tables
     assert (out / "trajectories.png").stat().st_size > 1000
+    with open(out / "samples.csv") as f:
+        samples = list(csv.DictReader(f))
+    assert len(samples) == len(METHODS) * report["n_samples"]
+    expert = [float(r["goal_distance_m"]) for r in samples if r["method"] == "expert"]
+    assert np.mean(expert) == pytest.approx(rows["expert"]["goal_distance_m"]["mean"], abs=1e-6)
 
 
 def test_eval_cli_reports_a_missing_variant(tmp_path, eval_dataset) -> None:

@@ -486,6 +486,14 @@ def _fly(node, watcher, namespaces, starts, goal, config: DemoConfig, supervisor
         node,
         "landing",
     )
+    try:
+        # Near the floor is not yet landed: the autopilot refuses to disarm until its landing
+        # detector settles (about a second after touch-down in the sim).
+        _wait(lambda: all(watcher.latest(ns).landed for ns in namespaces), 10, node, "landed")
+    except DemoError as error:
+        if str(error) == "interrupted":
+            raise
+        progress(f"demo: {error}; disarming anyway")
     for ns in namespaces:
         watcher.logs[ns].events.append("landed")
         try:

@@ -249,7 +249,8 @@ def evaluate(
         Path | None,
         typer.Option(
             "--out",
-            help="Also write planner_eval.json, tables.md (Tables 1 and 2) and trajectories.png here.",
+            help="Also write planner_eval.json, tables.md (Tables 1 and 2), samples.csv (per "
+            "sample and method) and trajectories.png here.",
         ),
     ] = None,
     checkpoints: Annotated[

@@ -595,7 +595,8 @@ def markdown_table(rows: list[dict[str, Any]], metrics: Sequence[str], title: st
 
 
 def write_report(result: EvalResult, out_dir: Path, n_figure_scenes: int = 4) -> list[Path]:
-    """OUT/planner_eval.json, OUT/tables.md (Tables 1 and 2) and OUT/trajectories.png."""
+    """OUT/planner_eval.json, OUT/tables.md (Tables 1 and 2), OUT/samples.csv and
+    OUT/trajectories.png."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     json_path = out_dir / "planner_eval.json"
@@ -618,9 +619,26 @@ def write_report(result: EvalResult, out_dir: Path, n_figure_scenes: int = 4) ->
     )
     tables_path = out_dir / "tables.md"
     tables_path.write_text(tables)
+    samples_path = out_dir / "samples.csv"
+    write_sample_metrics(result, samples_path)
     figure_path = out_dir / "trajectories.png"
     plot_trajectories(result, figure_path, n_figure_scenes)
-    return [json_path, tables_path, figure_path]
+    return [json_path, tables_path, samples_path, figure_path]
+
+
+def write_sample_metrics(result: EvalResult, path: Path) -> None:
+    """One CSV row per method and sample (dataset index, scene, every metric): which samples
+    a row's mean comes from, e.g. where its violations are."""
+    import csv
+
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["method", "sample", "scene_id", *METRICS])
+        for method, rows in result.per_method.items():
+            for index, scene_id, metrics in zip(
+                result.sample_index, result.scene_ids, rows, strict=True
+            ):
+                writer.writerow([method, index, scene_id, *(metrics[m] for m in METRICS)])
 
 
 def plot_trajectories(result: EvalResult, path: Path, n_scenes: int = 4) -> None:
