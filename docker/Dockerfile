@@ -17,6 +17,7 @@
 #   IMPORTS          modules that must import there (catches a missing Debian library at build)
 #   FORBID           modules the image must not contain
 #   ZENOH_VERSION    eclipse-zenoh, pinned to the router image's version
+#   CONSTRAINTS      constraints.txt (the versions setup.sh installs); empty: unpinned
 
 ARG BASE_IMAGE=python:3.11-slim
 FROM ${BASE_IMAGE}
@@ -29,6 +30,8 @@ ARG SERVICES=""
 ARG IMPORTS=""
 ARG FORBID=""
 ARG ZENOH_VERSION=1.10.2
+# the pinned versions of setup.sh (constraints.txt); empty: whatever pip resolves
+ARG CONSTRAINTS=constraints.txt
 
 ENV PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
@@ -65,7 +68,7 @@ RUN --mount=type=bind,target=/src,rw set -euxf; \
     cd /src; \
     targets=""; \
     for p in $PACKAGES; do targets="$targets ./$p"; done; \
-    pip install -q $targets "eclipse-zenoh==$ZENOH_VERSION"; \
+    pip install -q ${CONSTRAINTS:+-c "$CONSTRAINTS"} $targets "eclipse-zenoh==$ZENOH_VERSION"; \
     for module in $FORBID; do \
       if python -c "import importlib.util, sys; sys.exit(importlib.util.find_spec('$module') is None)"; then \
         echo "image check: $module must not be installed in this image" >&2; exit 1; \

@@ -6,6 +6,7 @@
 #
 # torch: torch==2.13.0 as pip resolves it (on the project's machines: the local CPU wheel). Another
 # build comes from TRUSTNAV_TORCH_INDEX_URL, PyTorch's wheel index for it (see README, "GPU hosts").
+# Other libraries: the versions in constraints.txt (TRUSTNAV_CONSTRAINTS=none: whatever pip picks).
 # Re-running is cheap: packages are reinstalled only when a pyproject.toml changed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -14,7 +15,7 @@ dev=0
 for arg in "$@"; do
   case "$arg" in
     --dev) dev=1 ;;
-    -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,10p' "$0"; exit 0 ;;
     *) echo "setup: unknown argument $arg" >&2; exit 2 ;;
   esac
 done
@@ -51,7 +52,7 @@ fi
 pip=(.venv/bin/python -m pip install -q --disable-pip-version-check)
 
 stamp=.venv/.trustnav-setup
-want=$( (cat pyproject.toml schemas/pyproject.toml services/*/pyproject.toml sim/pyproject.toml; echo "dev=$dev torch=$torch_spec") | sha256sum | cut -d' ' -f1)
+want=$( (cat pyproject.toml schemas/pyproject.toml services/*/pyproject.toml sim/pyproject.toml constraints.txt; echo "dev=$dev torch=$torch_spec constraints=${TRUSTNAV_CONSTRAINTS:-}") | sha256sum | cut -d' ' -f1)
 if [[ -f $stamp && $(cat "$stamp") == "$want" ]]; then
   echo "setup: .venv is up to date"
   exit 0
@@ -64,11 +65,15 @@ else
   "${pip[@]}" "$torch_spec"
 fi
 
+# The versions the project's figures were measured with (see constraints.txt).
+constraints=()
+[[ ${TRUSTNAV_CONSTRAINTS:-} != none ]] && constraints=(-c constraints.txt)
+
 extras=""
 ((dev)) && extras="[dev]"
 echo "setup: installing trustnav packages${extras:+ with dev tools}"
 # setuptools' editable-install warnings are noise here; the log is shown when pip fails.
-if ! "${pip[@]}" -e schemas -e services/vehicle_gateway -e services/mapping -e services/reliability \
+if ! "${pip[@]}" "${constraints[@]}" -e schemas -e services/vehicle_gateway -e services/mapping -e services/reliability \
   -e services/planner -e services/camera -e sim -e ".${extras}" 2>.venv/setup-pip.log; then
   cat .venv/setup-pip.log >&2
   exit 1

@@ -246,3 +246,69 @@ def test_regions_whose_ring_is_not_one_plane_keep_the_border_rule():
     border = virtual_start_depths(depth, unreliable, trusted, 0.3, 0.5, 3)
     np.testing.assert_allclose(start[unreliable], border[unreliable])
     assert np.all(np.isinf(end[unreliable]))
+
+
+def _glossy_floor_view(w: int = 64, h: int = 48):
+    """A camera 1.2 m above the floor looking 2 m ahead and down; its lower half sees the floor.
+    A glossy strip across the bottom of the view reads reflections, 0.5 m below the floor; it
+    joins a mirror on the left (reading the far wall), so its ring spans two planes."""
+    K = intrinsics_for(w, h)
+    T = look_at(np.array([0.0, 0.0, 1.2]), np.array([2.0, 0.0, 0.6]))
+    fx, fy, cx, cy = K
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    rays = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones((h, w))], axis=-1)
+    drop = -(rays @ T[2, :3])  # metres of height lost per metre of z-depth
+    with np.errstate(divide="ignore", invalid="ignore"):
+        floor = np.where(drop > 1e-3, 1.2 / drop, np.nan)
+        reflection = np.where(drop > 1e-3, 1.7 / drop, np.nan)  # 0.5 m below the floor
+    depth = np.where(np.isfinite(floor), floor, 4.0).astype(np.float32)  # a wall above
+    m = np.ones((h, w), dtype=np.float32)
+    patch = v >= 30
+    mirror = (u < 6) & ~patch
+    m[patch] = 0.0
+    depth[patch] = reflection[patch]
+    m[mirror] = 0.0
+    depth[mirror] = 6.0
+    return depth, m, K, T, patch, u
+
+
+def _pixels(points: np.ndarray, K, T) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) pixel of each world point."""
+    cam = (points - T[:3, 3]) @ T[:3, :3]
+    return (
+        np.rint(K[0] * cam[:, 0] / cam[:, 2] + K[2]),
+        np.rint(K[1] * cam[:, 1] / cam[:, 2] + K[3]),
+    )
+
+
+def test_a_glossy_floor_under_the_camera_becomes_a_floor_slab():
+    depth, m, K, T, _, _ = _glossy_floor_view()
+    config = MappingConfig()
+
+    def strip_heights(cfg: MappingConfig) -> np.ndarray:
+        points = observe(cfg, depth, K, T, m).virtual_hard
+        u, v = _pixels(points, K, T)
+        return points[(u >= 8) & (v >= 30), 2]
+
+    z = strip_heights(config)
+    assert len(z) and z.max() <= config.plane_margin_m + 1e-3  # no wedge over the air
+    assert z.min() >= -config.plane_thickness_m - 1e-3
+    # Without the floor rule (or with the paper's) the strip walls off the air before the camera.
+    for other in (MappingConfig(floor_z_m=None), MappingConfig(virtual_start="near")):
+        assert strip_heights(other).max() > 0.8
+
+
+def test_a_pane_standing_on_a_glossy_floor_keeps_its_wedge():
+    depth, m, K, T, patch, u = _glossy_floor_view()
+    pane = (u >= 28) & (u < 36)
+    m[pane] = 0.0  # the pane rises from the strip; through it the sensor reads the far wall
+    depth[pane & ~patch] = 6.0
+    config = MappingConfig()
+    points = observe(config, depth, K, T, m).virtual_hard
+    column, row = _pixels(points, K, T)
+    strip = row >= 30
+    # Below the pane's visible part the reflections may be seen through it: no floor slab there.
+    in_pane = strip & (column >= 28) & (column < 36)
+    assert points[in_pane, 2].max() > 0.8
+    beside = strip & (((column >= 8) & (column < 26)) | (column >= 38))
+    assert points[beside, 2].max() <= config.plane_margin_m + 1e-3

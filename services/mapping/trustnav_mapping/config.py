@@ -87,6 +87,13 @@ class MappingConfig(BaseModel):
         description="'plane': the slab ends this far behind the plane (a voxel or more, so that "
         "the ESDF sees a solid) [m]",
     )
+    floor_z_m: float | None = Field(
+        0.0,
+        description="'plane': world height of the floor (ArduPilot's home and the sim's floor "
+        "are at 0); an unreliable pixel reading the floor or below it sees a glossy floor, "
+        "which then gets a slab instead of a wedge of virtual obstacles over it. None: no "
+        "floor rule [m]",
+    )
     plane_tolerance_m: float = Field(
         0.03,
         gt=0.0,

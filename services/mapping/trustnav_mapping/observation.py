@@ -125,7 +125,7 @@ def observe(
         is_open = np.ones(len(virtual), dtype=bool)
         if config.virtual_start != "near":
             start, end = virtual_depth_ranges(
-                config, d, intrinsics, base, hard | soft, reliable & finite
+                config, d, intrinsics, base, hard | soft, reliable & finite, T
             )
             # Samples before their region's surface (or past its slab) are no evidence.
             pixel = np.take(samples.pixel, virtual)
@@ -171,11 +171,13 @@ def virtual_depth_ranges(
     base: int,
     unreliable: np.ndarray,
     trusted: np.ndarray,
+    T_world_camera: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """(start, end) float32 (h, w): the z-depths [m] between which each pixel's virtual points
     lie on the base grid (depth = subsample(image, base)); end None means far_m everywhere.
-    'border': virtual_start_depths. 'plane': plane_slabs where a region's ring is one plane,
-    'border' elsewhere."""
+    'border': virtual_start_depths. 'plane': floor_reflection_slabs where the floor reflects,
+    else plane_slabs where a region's ring is one plane, else 'border'. T_world_camera: the
+    camera pose (None: no floor rule)."""
     regions = unreliable_regions(unreliable, trusted, config.virtual_border_px)
     start = virtual_start_depths(
         depth,
@@ -188,10 +190,75 @@ def virtual_depth_ranges(
     )
     if config.virtual_start != "plane" or regions.count == 0:
         return start, None
-    slab_start, slab_end = plane_slabs(config, depth, _PixelRays(intrinsics, base), regions)
+    rays = _PixelRays(intrinsics, base)
+    slab_start, slab_end = plane_slabs(config, depth, rays, regions)
+    if config.floor_z_m is not None and T_world_camera is not None:
+        floor_start, floor_end = floor_reflection_slabs(
+            config, depth, rays, np.asarray(T_world_camera), unreliable, trusted
+        )
+        on_floor = np.isfinite(floor_start)
+        slab_start = np.where(on_floor, floor_start, slab_start)
+        slab_end = np.where(on_floor, floor_end, slab_end)
     fitted = np.isfinite(slab_start)
     end = np.where(fitted, slab_end, np.float32(np.inf))
     return np.where(fitted, slab_start, start), end
+
+
+def floor_reflection_slabs(
+    config: MappingConfig,
+    depth: np.ndarray,
+    rays: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    T_world_camera: np.ndarray,
+    unreliable: np.ndarray,
+    trusted: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(start, end) float32 (h, w) z-depths [m] of the floor slab for the unreliable pixels whose
+    ray reaches a glossy floor, NaN elsewhere.
+
+    Nothing real lies below the floor (world z = config.floor_z_m). An unreliable pixel that
+    reads the floor itself or a point below it (a glossy floor reads one or the other: the
+    surface, or the reflection of what stands on it) looked at the floor, so it gets the slab about
+    the floor (plane_margin_m above, plane_thickness_m below) instead of a wedge over the air in
+    front of it; but only where its image column's unreliable run ends, further up, at trusted
+    floor. In a column where the run continues into pixels that read above the floor (the upper
+    part of a pane standing on the glossy floor, seen through), the floor may have been seen
+    through that pane, and the pixel keeps its region's rule. The risk it takes: a transparent
+    object lower than the camera, on the floor, with floor visible behind it, is missed."""
+    start = np.full(depth.shape, np.nan, dtype=np.float32)
+    end = np.full(depth.shape, np.nan, dtype=np.float32)
+    height = np.float32(float(T_world_camera[2, 3]) - config.floor_z_m)  # above the floor [m]
+    if height <= config.near_m or not unreliable.any():
+        return start, end
+    h, w = depth.shape
+    # World z per metre of z-depth along each pixel's ray, separably: x depends on the column
+    # only, y on the row only (a ray per pixel costs several times more).
+    up = T_world_camera[2, :3].astype(np.float32)
+    across = rays(np.zeros(w, dtype=np.int64), np.arange(w))[:, 0] * up[0]
+    down = rays(np.arange(h), np.zeros(h, dtype=np.int64))[:, 1] * up[1]
+    rise = down[:, None] + across[None, :] + up[2]
+    # Only rows with a descending ray can see the floor; a pixel above them reads no floor.
+    descending = rise < -1e-3
+    first = int(np.argmax(descending.any(axis=1)))
+    if not descending[first].any():
+        return start, end
+    rise, d = rise[first:], depth[first:]
+    with np.errstate(invalid="ignore"):
+        drop = np.where(descending[first:], -rise, np.float32(np.nan))
+        below = d * drop - height  # how far below the floor the reading lies [m]
+        tolerance = config.plane_tolerance_m + config.plane_tolerance_per_m2 * d * d
+        at_floor = unreliable[first:] & (below >= -tolerance)
+        floor = trusted[first:] & (np.abs(below) <= tolerance)
+    # Per column, the first pixel above each one (rows grow downwards) not reading the floor.
+    row = np.broadcast_to(np.arange(h - first)[:, None], at_floor.shape)
+    last = np.maximum.accumulate(np.where(at_floor, -1, row), axis=0)
+    above = np.vstack([np.full((1, w), -1), last[:-1]])
+    ends_on_floor = (above >= 0) & floor[np.maximum(above, 0), np.arange(w)[None, :]]
+    # Between that pixel and this one every pixel reads the floor, by construction.
+    rows, cols = np.nonzero(at_floor & ends_on_floor)
+    slope = drop[rows, cols]
+    start[rows + first, cols] = np.maximum((height - config.plane_margin_m) / slope, config.near_m)
+    end[rows + first, cols] = (height + config.plane_thickness_m) / slope
+    return start, end
 
 
 @dataclass(frozen=True)
