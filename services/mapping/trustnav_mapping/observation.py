@@ -4,8 +4,9 @@ Reliability stages (paper, "Reliability cost"): pixels with M <= tau_h are back-
 their rays at every virtual depth and join the depth points as hard obstacles; tau_h < M <= tau_s
 go to the soft layer the same way; only pixels with M > tau_s (or every pixel when no map is
 given) may carve free space, so an unreliable reading never clears an obstacle. By default
-(virtual_start="border") a region's virtual depths begin shortly before the surface around it
-(virtual_start_depths) rather than at the camera.
+(virtual_start="plane") a region's virtual points fill a slab about the plane of the surface
+around it (plane_slabs) or about a glossy floor (floor_reflection_slabs), and elsewhere begin
+shortly before that surface (virtual_start_depths) rather than at the camera.
 """
 
 from __future__ import annotations
@@ -175,8 +176,8 @@ def virtual_depth_ranges(
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """(start, end) float32 (h, w): the z-depths [m] between which each pixel's virtual points
     lie on the base grid (depth = subsample(image, base)); end None means far_m everywhere.
-    'border': virtual_start_depths. 'plane': floor_reflection_slabs where the floor reflects,
-    else plane_slabs where a region's ring is one plane, else 'border'. T_world_camera: the
+    'border': virtual_start_depths. 'plane': floor_reflection_slabs where a glossy floor is
+    seen, else plane_slabs where a region's ring is one plane, else 'border'. T_world_camera: the
     camera pose (None: no floor rule)."""
     regions = unreliable_regions(unreliable, trusted, config.virtual_border_px)
     start = virtual_start_depths(
