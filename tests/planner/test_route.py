@@ -57,18 +57,3 @@ def test_beyond_the_grid_the_route_leaves_through_the_border_and_vehicle_can_esc
     assert route.reaches_goal
     np.testing.assert_allclose(route.subgoal[:2], [4.5, 4.0], atol=0.3)
     assert route_subgoal(hard, ORIGIN, RES, np.array([-5.0, 0, 1.5]), goal, 0.3, 3.5) is None
-
-
-def test_a_door_below_the_vehicle_is_found_at_the_goal_height() -> None:
-    solid = np.zeros((80, 80, 30), bool)
-    solid[39:42] = True  # a wall at x = 4 m ...
-    solid[39:42, 60:75, :20] = False  # ... with a door 2 m high at y = 6-7.5 m
-    hard = np.minimum(distance_transform_edt(~solid) * RES, 2.0).astype(np.float32)
-    start, goal = np.array([1.0, 2.0, 2.4]), np.array([7.0, 2.0, 1.2])  # flying above the door
-    route = route_subgoal(hard, ORIGIN, RES, start, goal, 0.3, 3.5)
-    assert route.reaches_goal and route.detour
-    assert route.subgoal[1] > 3.0  # heads for the door
-    assert route.subgoal[2] < start[2] - 0.3  # and down towards its height
-    # At the vehicle's own height alone there is no way.
-    level = route_subgoal(hard, ORIGIN, RES, start, np.array([7.0, 2.0, 2.4]), 0.3, 3.5)
-    assert not level.reaches_goal

@@ -43,48 +43,22 @@ def route_subgoal(
 ) -> Route | None:
     """The point ``max_subgoal_m`` along the cheapest route from ``start`` to ``goal`` (world, [m])
     around the hard layer's obstacles (signed distance (X, Y, Z) [m], voxel (i, j, k) centred at
-    origin + (i, j, k) * resolution_m), keeping ``radius_m`` clear, at the height of ``start``;
-    where that height has no way to the goal, at the goal's height (a door below a vehicle that
-    climbed), the sub-goal then on its way down or up to it.
+    origin + (i, j, k) * resolution_m), keeping ``radius_m`` clear, at the height of ``start``.
 
     Cells within ``escape_m`` of the vehicle are passable, so a vehicle inside a virtual obstacle
     can leave it. A goal outside the grid is reached through the grid's border: the route ends at
     the cell minimising route length + straight distance to the goal. Returns None when the
     vehicle is outside the grid (no map to route on)."""
     hard = np.asarray(hard, dtype=np.float32)
+    origin_a = np.asarray(origin, dtype=np.float64)
     start = np.asarray(start, dtype=np.float64)
     goal = np.asarray(goal, dtype=np.float64)
-    route = _route_at(
-        hard, origin, resolution_m, start, goal, radius_m, max_subgoal_m, escape_m, start[2]
-    )
-    if route is None or route.reaches_goal or abs(goal[2] - start[2]) < resolution_m:
-        return route
-    lower = _route_at(
-        hard, origin, resolution_m, start, goal, radius_m, max_subgoal_m, escape_m, goal[2]
-    )
-    return lower if lower is not None and lower.reaches_goal else route
-
-
-def _route_at(
-    hard: np.ndarray,
-    origin: tuple[float, float, float],
-    resolution_m: float,
-    start: np.ndarray,
-    goal: np.ndarray,
-    radius_m: float,
-    max_subgoal_m: float,
-    escape_m: float,
-    height_m: float,
-) -> Route | None:
-    """route_subgoal on the slice at ``height_m`` (world z [m])."""
-    origin_a = np.asarray(origin, dtype=np.float64)
     index = np.rint((start - origin_a) / resolution_m).astype(int)
     if np.any(index < 0) or np.any(index >= hard.shape):
         return None
-    level = int(np.clip(np.rint((height_m - origin_a[2]) / resolution_m), 0, hard.shape[2] - 1))
     # Blocked where any voxel of the vehicle's height band is closer than its radius.
     band = max(1, math.ceil(radius_m / resolution_m))
-    k0, k1 = max(0, level - band), min(hard.shape[2], level + band + 1)
+    k0, k1 = max(0, index[2] - band), min(hard.shape[2], index[2] + band + 1)
     with np.errstate(invalid="ignore"):
         blocked = ~(np.nan_to_num(hard[:, :, k0:k1], nan=-1.0).min(axis=2) > radius_m)
     nx, ny = blocked.shape
@@ -129,10 +103,9 @@ def _route_at(
     else:
         w = (target - arc[k - 1]) / max(steps[k - 1], 1e-9)
         xy = points[k - 1] + w * (points[k] - points[k - 1])
-    # The height: the goal's, reached in proportion to the way along the route; routed at another
-    # height than the vehicle's, that height first.
+    # The height: the goal's, reached in proportion to the way along the route.
     share = target / length if length > 1e-9 else 1.0
-    z = height_m + share * (goal[2] - height_m)
+    z = start[2] + share * (goal[2] - start[2])
     subgoal = np.array([xy[0], xy[1], z])
     straight = goal - start
     distance = float(np.linalg.norm(straight))
