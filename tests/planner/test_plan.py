@@ -86,13 +86,8 @@ def test_the_cheapest_clear_candidate_is_chosen() -> None:
     assert choose_candidate(costs, None) == 1
     # the cheapest enters an obstacle: the next cheapest that keeps the radius clear is flown
     assert choose_candidate(costs, np.array([0.2, -0.1, 0.3, 0.05])) == 3
-    # none is clear: the one that comes least far inside the radius (the safety check reports
-    # it), the cheapest of those within a centimetre of it
-    assert choose_candidate(costs, np.array([-0.2, -0.1, -0.3, -0.05])) == 3
-    assert choose_candidate(costs, np.array([-0.2, -0.055, -0.3, -0.05])) == 1
-    # flyable ones first
-    flyable = np.array([True, True, True, False])
-    assert choose_candidate(costs, np.array([-0.2, -0.1, -0.3, -0.05]), 0.0, flyable) == 1
+    # none is clear: the cheapest, which the safety check then reports
+    assert choose_candidate(costs, np.array([-0.2, -0.1, -0.3, -0.05])) == 1
     # a margin beyond the radius is preferred; without one that keeps it, the radius suffices
     assert choose_candidate(costs, np.array([0.2, 0.3, 0.3, 0.05]), margin_m=0.1) == 1
     assert choose_candidate(costs, np.array([0.2, -0.1, 0.3, 0.05]), margin_m=0.1) == 0

@@ -562,8 +562,7 @@ def choose_candidate(
     """The cheapest candidate of the first non-empty tier: flyable, in observed space and
     ``margin_m`` beyond the vehicle radius clear of every hard obstacle; the same with the radius
     clear; flyable and ``margin_m`` clear; flyable and the radius clear; the radius clear; else
-    the one that comes least far inside the radius (which the safety check reports as
-    degraded). The cost alone can prefer
+    the cheapest overall (which the safety check reports as degraded). The cost alone can prefer
     a colliding candidate: a far goal's quadratic cost outweighs a few waypoints of CHOMP cost.
     flyable: bool (K,) within the vehicle's limits; seen: bool (K,) mostly in space the map has
     observed (None: all are)."""
@@ -583,18 +582,4 @@ def choose_candidate(
         for k in order:
             if tier[k]:
                 return int(k)
-    # None clears the radius (often the vehicle itself is too near an obstacle, and every
-    # candidate starts inside it): the one that comes least far inside, flyable first, the
-    # cheapest of those within a centimetre of it. It backs out rather than pressing on into
-    # a plan the gateway refuses, which left the vehicle holding beside the obstacle.
-    for pool in (fly, np.ones(n, bool)):
-        if pool.any():
-            best = clear[pool].max()
-            for k in order:
-                if pool[k] and clear[k] >= best - LEAST_BAD_TOLERANCE_M:
-                    return int(k)
     return int(order[0])
-
-
-#: candidates this close to the best clearance count as equally bad (the cheapest is taken)
-LEAST_BAD_TOLERANCE_M = 0.01
