@@ -12,7 +12,6 @@ shortly before that surface (virtual_start_depths) rather than at the camera.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +22,7 @@ from trustnav_mapping.projection import (
     backproject,
     check_intrinsics,
     check_pose,
+    grid_coordinates,
     subsample,
 )
 
@@ -191,7 +191,7 @@ def virtual_depth_ranges(
     )
     if config.virtual_start != "plane" or regions.count == 0:
         return start, None
-    rays = _PixelRays(intrinsics, base)
+    rays = _GridRays(intrinsics, depth.shape, base)
     slab_start, slab_end = plane_slabs(config, depth, rays, regions)
     if config.floor_z_m is not None and T_world_camera is not None:
         floor_start, floor_end = floor_reflection_slabs(
@@ -208,7 +208,7 @@ def virtual_depth_ranges(
 def floor_reflection_slabs(
     config: MappingConfig,
     depth: np.ndarray,
-    rays: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    rays: _GridRays,
     T_world_camera: np.ndarray,
     unreliable: np.ndarray,
     trusted: np.ndarray,
@@ -234,9 +234,7 @@ def floor_reflection_slabs(
     # World z per metre of z-depth along each pixel's ray, separably: x depends on the column
     # only, y on the row only (a ray per pixel costs several times more).
     up = T_world_camera[2, :3].astype(np.float32)
-    across = rays(np.zeros(w, dtype=np.int64), np.arange(w))[:, 0] * up[0]
-    down = rays(np.arange(h), np.zeros(h, dtype=np.int64))[:, 1] * up[1]
-    rise = down[:, None] + across[None, :] + up[2]
+    rise = (rays.yn * up[1])[:, None] + (rays.xn * up[0])[None, :] + up[2]
     # Only rows with a descending ray can see the floor; a pixel above them reads no floor.
     descending = rise < -1e-3
     first = int(np.argmax(descending.any(axis=1)))
@@ -246,7 +244,7 @@ def floor_reflection_slabs(
     with np.errstate(invalid="ignore"):
         drop = np.where(descending[first:], -rise, np.float32(np.nan))
         below = d * drop - height  # how far below the floor the reading lies [m]
-        tolerance = config.plane_tolerance_m + config.plane_tolerance_per_m2 * d * d
+        tolerance = _surface_tolerance(config, d)
         at_floor = unreliable[first:] & (below >= -tolerance)
         floor = trusted[first:] & (np.abs(below) <= tolerance)
     # Per column, the first pixel above each one (rows grow downwards) not reading the floor.
@@ -262,20 +260,23 @@ def floor_reflection_slabs(
     return start, end
 
 
-@dataclass(frozen=True)
-class _PixelRays:
-    """Camera-frame rays (z = 1) of pixels of an image thinned by ``base`` (subsample)."""
+class _GridRays:
+    """Camera-frame rays (z = 1) of the pixels of a grid (grid_coordinates), by row and column."""
 
-    intrinsics: Intrinsics
-    base: int
+    def __init__(self, intrinsics: Intrinsics, grid_shape: tuple[int, int], base: int) -> None:
+        self.xn, self.yn = grid_coordinates(intrinsics, grid_shape, base)
 
     def __call__(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        fx, fy, cx, cy = self.intrinsics
-        first = self.base // 2 if self.base > 1 else 0
         rays = np.ones((len(rows), 3), dtype=np.float32)
-        rays[:, 0] = (first + self.base * cols - cx) / fx
-        rays[:, 1] = (first + self.base * rows - cy) / fy
+        rays[:, 0] = self.xn[cols]
+        rays[:, 1] = self.yn[rows]
         return rays
+
+
+def _surface_tolerance(config: MappingConfig, depth: np.ndarray) -> np.ndarray:
+    """How far [m] a reading at ``depth`` may lie off a surface and still be on it (stereo error
+    grows with depth squared)."""
+    return config.plane_tolerance_m + config.plane_tolerance_per_m2 * depth * depth
 
 
 @dataclass(frozen=True)
@@ -307,7 +308,7 @@ def unreliable_regions(unreliable: np.ndarray, trusted: np.ndarray, border_px: i
 def plane_slabs(
     config: MappingConfig,
     depth: np.ndarray,
-    rays: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    rays: _GridRays,
     regions: Regions,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(start, end) float32 (h, w) z-depths [m] of each region pixel's slab, NaN where none.
@@ -317,8 +318,7 @@ def plane_slabs(
     of trusted depth is one plane (fit_plane), the region's virtual points fill the slab from
     plane_margin_m in front of that plane to plane_thickness_m behind it, measured along its
     normal: bounded in space, so a glossy floor no longer fills the air above it and the space
-    behind a window is not walled off to far_m. rays(rows, cols): float32 (N, 3) camera-frame
-    rays (z = 1) of those pixels. Regions whose ring is not one plane, or pixels whose ray meets the plane
+    behind a window is not walled off to far_m. rays: the pixels' camera-frame rays. Regions whose ring is not one plane, or pixels whose ray meets the plane
     behind the camera or before near_m, get NaN (the caller keeps its other rule there)."""
     start = np.full(depth.shape, np.nan, dtype=np.float32)
     end = np.full(depth.shape, np.nan, dtype=np.float32)
@@ -326,7 +326,7 @@ def plane_slabs(
     ring_label = regions.around[ring_rows, ring_cols]
     ring_depth = depth[ring_rows, ring_cols].astype(np.float32)
     ring_points = rays(ring_rows, ring_cols) * ring_depth[:, None]
-    tolerance = config.plane_tolerance_m + config.plane_tolerance_per_m2 * ring_depth**2
+    tolerance = _surface_tolerance(config, ring_depth)
     inside = np.flatnonzero(regions.labels)
     inside_label = regions.labels.reshape(-1)[inside]
     ring_groups = _groups(ring_label, regions.count)

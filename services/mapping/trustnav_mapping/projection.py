@@ -49,18 +49,29 @@ def subsample(image: np.ndarray, stride: int) -> np.ndarray:
     return image[o::stride, o::stride]
 
 
+def grid_coordinates(
+    intrinsics: Intrinsics, grid_shape: tuple[int, int], stride: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """(xn (w,), yn (h,)) float32: camera-frame x / z of each column and y / z of each row of
+    the grid subsample(image, stride) keeps, grid_shape = (h, w) its shape (the pixel at the
+    centre of each stride cell, as subsample picks it)."""
+    fx, fy, cx, cy = intrinsics
+    o = stride // 2
+    xn = (o + stride * np.arange(grid_shape[1], dtype=np.float32) - np.float32(cx)) / np.float32(fx)
+    yn = (o + stride * np.arange(grid_shape[0], dtype=np.float32) - np.float32(cy)) / np.float32(fy)
+    return xn, yn
+
+
 def world_rays(
     intrinsics: Intrinsics, shape: tuple[int, int], R: np.ndarray, stride: int = 1
 ) -> np.ndarray:
     """World-frame direction of the pixels subsample(image, stride) keeps, scaled so that their
     camera z is 1: float32 (h, w, 3); origin + ray * depth is the pixel's world point. Built
     separably (x depends on u only, y on v only), much cheaper than rotating every vector.
-    R: the 3x3 rotation of T_world_camera."""
-    fx, fy, cx, cy = intrinsics
-    height, width = shape
-    o = stride // 2 if stride > 1 else 0
-    xn = (np.arange(o, width, stride, dtype=np.float32) - np.float32(cx)) / np.float32(fx)
-    yn = (np.arange(o, height, stride, dtype=np.float32) - np.float32(cy)) / np.float32(fy)
+    R: the 3x3 rotation of T_world_camera; shape: the full image's."""
+    o = stride // 2
+    grid = (len(range(o, shape[0], stride)), len(range(o, shape[1], stride)))
+    xn, yn = grid_coordinates(intrinsics, grid, stride)
     R = np.asarray(R, dtype=np.float32)
     return xn[None, :, None] * R[:, 0] + yn[:, None, None] * R[:, 1] + R[:, 2]
 

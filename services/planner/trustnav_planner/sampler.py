@@ -9,6 +9,7 @@ the denoised state x_{t-1}.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib.util
 import io
@@ -16,7 +17,7 @@ import logging
 import math
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 
 import torch
@@ -354,14 +355,21 @@ class GuidedSampler:
         return step_m * self._to_normalized
 
 
-def _trace(
-    wrapper: torch.nn.Module, inputs: tuple[torch.Tensor, ...]
-) -> Callable[..., torch.Tensor]:
+@contextlib.contextmanager
+def _quiet_tracing() -> Iterator[None]:
+    """Silence what tracing the denoiser (for torch.jit.trace or torch.onnx.export) warns of."""
     with warnings.catch_warnings():
         # The shape branches it warns about are fixed per cache key by construction.
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         # Deprecated in favour of torch.compile, which took ~150 s to warm up here.
         warnings.simplefilter("ignore", DeprecationWarning)
+        yield
+
+
+def _trace(
+    wrapper: torch.nn.Module, inputs: tuple[torch.Tensor, ...]
+) -> Callable[..., torch.Tensor]:
+    with _quiet_tracing():
         return torch.jit.trace(wrapper, inputs, check_trace=False)
 
 
@@ -382,9 +390,7 @@ def _export_onnx(
 
     names = [f"input_{i}" for i in range(len(inputs))]
     buffer = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", torch.jit.TracerWarning)
-        warnings.simplefilter("ignore", DeprecationWarning)
+    with _quiet_tracing():
         torch.onnx.export(
             wrapper,
             inputs,
