@@ -105,6 +105,14 @@ class ManagedProcess:
     exit_codes: list[int] = field(default_factory=list)
 
 
+#: Thread pools of the numeric libraries in each child, unless the caller's environment sets them.
+#: The services share the host's cores, and OpenMP / OpenBLAS / MKL would otherwise each start a
+#: thread per core in every process (eight processes on a two-core laptop); a service that wants
+#: more threads asks for them itself (torch.set_num_threads, ONNX Runtime's intra-op threads,
+#: the distance transform's edt_threads).
+SHARED_CORE_THREADS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
 class Supervisor:
     """Starts, watches, restarts and stops a set of processes."""
 
@@ -115,6 +123,8 @@ class Supervisor:
         self._stop = threading.Event()
         self._log_dir = log_dir
         base_env = dict(os.environ if env is None else env)
+        for name, value in SHARED_CORE_THREADS.items():
+            base_env.setdefault(name, value)
         self.processes: list[ManagedProcess] = []
         if config.router.enabled:
             argv = [sys.executable, "-m", "trustnav_bus.router"]

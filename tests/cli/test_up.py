@@ -61,6 +61,16 @@ def _children(process: subprocess.Popen) -> list[psutil.Process]:
     return psutil.Process(process.pid).children(recursive=True)
 
 
+def test_children_get_one_numeric_thread_unless_the_caller_chose():
+    entry = ServiceEntry(name="child", command=[sys.executable, "-c", "pass"])
+    config = UpConfig(router={"enabled": False}, services=[entry])
+    quiet = Supervisor(config, env={"PATH": "/usr/bin"})
+    assert quiet.processes[0].env["OMP_NUM_THREADS"] == "1"
+    assert quiet.processes[0].env["OPENBLAS_NUM_THREADS"] == "1"
+    chosen = Supervisor(config, env={"OMP_NUM_THREADS": "4"})
+    assert chosen.processes[0].env["OMP_NUM_THREADS"] == "4"
+
+
 def test_up_runs_router_and_services_and_ctrl_c_stops_all(tmp_path):
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
