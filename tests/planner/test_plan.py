@@ -202,6 +202,33 @@ def test_a_near_goal_gets_the_terminal_candidate(planner: Planner) -> None:
     assert far.candidates.shape == (4, H, 3)
 
 
+def test_a_goal_behind_the_vehicle_gets_a_turning_candidate(planner: Planner) -> None:
+    behind = Goal(stamp_ns=NOW, goal_id=10, position=(-3.0, 2.0, 1.5))  # 4 m behind, yaw 0
+    traj = planner.plan(_state(yaw=0.0), behind, _esdf(), _reliability(), now_ns=NOW)
+    assert traj.candidates.shape == (5, H, 3)  # K = 4 sampled + the turn
+    turn = traj.candidates[-1].astype(np.float64)
+    np.testing.assert_allclose(turn[0], [1.0, 2.0, 1.5], atol=1e-5)
+    np.testing.assert_allclose(turn[-1], [1.0 - planner.config.turn_step_m, 2.0, 1.5], atol=1e-5)
+    assert traj.candidate_costs.shape == (5,) and np.isfinite(traj.candidate_costs).all()
+    ahead = Goal(stamp_ns=NOW, goal_id=11, position=(5.0, 2.5, 1.5))  # 7 deg off the heading
+    plan_ahead = planner.plan(_state(yaw=0.0), ahead, _esdf(), _reliability(), now_ns=NOW)
+    assert plan_ahead.candidates.shape == (4, H, 3)
+    # Not to a vehicle under way (a move to rest from speed overshoots), nor where the map has
+    # not observed the way (the camera looks elsewhere).
+    moving = _state(yaw=0.0).model_copy(update={"velocity": (0.0, 1.0, 0.0)})
+    assert planner.plan(moving, behind, _esdf(), _reliability(), now_ns=NOW).candidates.shape == (
+        4,
+        H,
+        3,
+    )
+    unseen = _esdf().model_copy(update={"observed": np.zeros((80, 80, 30), np.uint8)})
+    plan_unseen = planner.plan(_state(yaw=0.0), behind, unseen, _reliability(), now_ns=NOW)
+    assert plan_unseen.candidates.shape == (4, H, 3)
+    planner.config = replace(planner.config, turn_toward_goal_deg=0.0)
+    plan_off = planner.plan(_state(yaw=0.0), behind, _esdf(), _reliability(), now_ns=NOW)
+    assert plan_off.candidates.shape == (4, H, 3)
+
+
 def test_far_goal_is_clipped_to_a_subgoal(planner: Planner) -> None:
     far = Goal(stamp_ns=NOW, goal_id=8, position=(1e300, 2.0, 1.5))
     traj = planner.plan(_state(yaw=0.0), far, _esdf(), _reliability(), now_ns=NOW)

@@ -26,6 +26,13 @@ logger = logging.getLogger(__name__)
 NAN_POLICIES = ("occupied", "refuse")
 
 
+#: [m] around the vehicle, space a turn may cross unobserved (about the camera's near limit).
+TURN_GRACE_M = 0.3
+#: [m/s] a turn is offered only to a vehicle about at rest (holding, facing away from its goal):
+#: from speed, the short move to rest overshoots along the velocity (once into a door's jamb).
+TURN_MAX_SPEED_MPS = 0.3
+
+
 class PlanningError(ValueError):
     """The inputs cannot give a safe plan (e.g. a corrupted ESDF under nan_policy='refuse')."""
 
@@ -54,6 +61,15 @@ class PlannerConfig:
     # 2-6 m away and overshoots a goal closer than that; the vehicle then circles it.
     terminal_approach_m: float = 1.5
     terminal_speed_mps: float = 0.6  # average speed of that approach
+    # When the sub-goal lies more than this off the heading of a vehicle about at rest [deg]
+    # (outside the camera's view: the denoiser learned goals ahead, and for one behind it samples
+    # sideways into walls), a short move of turn_step_m towards it at the current altitude, at
+    # terminal_speed_mps, through observed space only, joins the candidates, scored and checked
+    # like them: the gateway yaws along the path, so the vehicle turns to face the goal. Without
+    # it a vehicle that last moved away from the goal held there, facing away, until the flight's
+    # timeout (mirror_corridor). 0: off.
+    turn_toward_goal_deg: float = 60.0
+    turn_step_m: float = 0.6
     # Candidates that keep this much beyond the vehicle radius from hard obstacles [m] are
     # preferred to those that only just keep the radius (ESDF voxels and tracking are not exact).
     clearance_margin_m: float = 0.1
@@ -123,6 +139,12 @@ class PlannerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if not (math.isfinite(self.turn_toward_goal_deg) and 0 <= self.turn_toward_goal_deg <= 180):
+            raise ValueError(
+                f"turn_toward_goal_deg must be in [0, 180], got {self.turn_toward_goal_deg}"
+            )
+        if not (math.isfinite(self.turn_step_m) and self.turn_step_m > 0):
+            raise ValueError(f"turn_step_m must be finite and > 0, got {self.turn_step_m}")
         for name in ("max_speed_mps", "max_accel_mps2"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {getattr(self, name)}")
@@ -331,15 +353,33 @@ class Planner:
                 candidates, start_position, start_velocity, self.dt_s, cfg.smoothing
             ).astype(np.float32)
         costs = result.costs
+        # Hand-made candidates the denoiser does not sample well, judged like the sampled ones.
+        extra: list[tuple[np.ndarray, bool]] = []  # (target, is a turn)
         if 0 < distance <= cfg.terminal_approach_m:
+            extra.append((np.asarray(goal.position, dtype=np.float64), False))
+        bearing = math.degrees(math.atan2(abs(goal_ego[1]), goal_ego[0]))
+        hovering = float(np.linalg.norm(start_velocity)) < TURN_MAX_SPEED_MPS
+        if cfg.turn_toward_goal_deg > 0 and bearing > cfg.turn_toward_goal_deg and hovering:
+            heading = np.array([goal_ego[0], goal_ego[1], 0.0]) / math.hypot(*goal_ego[:2])
+            extra.append((np.asarray(frame.to_world(heading * cfg.turn_step_m)), True))
+        for target, turning in extra:
             approach = terminal_approach(
                 start_position,
                 start_velocity,
-                np.asarray(goal.position),
+                target,
                 self.horizon,
                 self.dt_s,
                 cfg.terminal_speed_mps,
             )
+            if turning:
+                # The camera is not looking where a turn goes: only through space the map has
+                # observed, beyond the camera's own near limit (a lintel the vehicle flew up
+                # beside unseen was hit once when unobserved space counted as free here).
+                unseen = self._unobserved_shares(
+                    approach[None], esdf, start_position, grace_m=TURN_GRACE_M
+                )
+                if unseen is None or unseen[0] > 0:
+                    continue
             approach_ego = torch.from_numpy(frame.to_ego(approach).astype(np.float32))[None]
             approach_costs = trajectory_costs(
                 approach_ego,
@@ -492,11 +532,15 @@ class Planner:
         return distance.amin(dim=-1).numpy().astype(np.float64) - radius
 
     def _unobserved_shares(
-        self, points_world: np.ndarray, esdf: EsdfMap | None, start: np.ndarray
+        self,
+        points_world: np.ndarray,
+        esdf: EsdfMap | None,
+        start: np.ndarray,
+        grace_m: float | None = None,
     ) -> np.ndarray | None:
         """Per trajectory (K, H, 3) world [m]: the share of its waypoints farther than
-        unobserved_grace_m from ``start`` whose voxel (or a face neighbour) the map has not
-        observed; off the grid counts as unobserved. None without an ESDF."""
+        ``grace_m`` (default unobserved_grace_m) from ``start`` whose voxel (or a face neighbour)
+        the map has not observed; off the grid counts as unobserved. None without an ESDF."""
         if esdf is None:
             return None
         if self._observed is None or self._observed[0] is not esdf:
@@ -511,7 +555,8 @@ class Planner:
         inside = ((index >= 0) & (index < np.array(observed.shape))).all(axis=-1)
         clipped = np.clip(index, 0, np.array(observed.shape) - 1)
         seen = inside & observed[clipped[..., 0], clipped[..., 1], clipped[..., 2]]
-        far = np.linalg.norm(p - start, axis=-1) > self.config.unobserved_grace_m
+        grace = self.config.unobserved_grace_m if grace_m is None else grace_m
+        far = np.linalg.norm(p - start, axis=-1) > grace
         return (far & ~seen).mean(axis=-1)
 
     def _safety_warnings(
