@@ -203,6 +203,8 @@ def test_a_near_goal_gets_the_terminal_candidate(planner: Planner) -> None:
 
 
 def test_a_goal_behind_the_vehicle_gets_a_turning_candidate(planner: Planner) -> None:
+    assert planner.config.turn_toward_goal_deg == 0.0  # off by default
+    planner.config = replace(planner.config, turn_toward_goal_deg=60.0)
     behind = Goal(stamp_ns=NOW, goal_id=10, position=(-3.0, 2.0, 1.5))  # 4 m behind, yaw 0
     traj = planner.plan(_state(yaw=0.0), behind, _esdf(), _reliability(), now_ns=NOW)
     assert traj.candidates.shape == (5, H, 3)  # K = 4 sampled + the turn

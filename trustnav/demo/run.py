@@ -81,8 +81,9 @@ GEOFENCE_MARGIN_M = 0.3
 def geofences(bounds) -> tuple[dict, dict]:
     """(gateway, planner) geofence settings for a scene's room ``bounds``. The gateway refuses a
     plan with a waypoint outside the room less GEOFENCE_MARGIN_M; the planner keeps its vehicle
-    radius from its own fence, so its fence is the gateway's grown by that radius: every plan
-    it may choose then lies inside the gateway's. (With the room itself as the planner's fence,
+    radius (costs.radius_m, 0.3 m) from its own fence, which is the gateway's grown by
+    VEHICLE_RADIUS_M (0.2 m, the body the report checks for contact): every plan it may choose
+    then lies 0.1 m or more inside the gateway's. (With the room itself as the planner's fence,
     plans 0.2-0.3 m from a wall were made and refused, and the vehicle held in place.)"""
     (x0, y0, _), (x1, y1, z1) = bounds
     m, r = GEOFENCE_MARGIN_M, VEHICLE_RADIUS_M

@@ -67,8 +67,10 @@ class PlannerConfig:
     # terminal_speed_mps, through observed space only, joins the candidates, scored and checked
     # like them: the gateway yaws along the path, so the vehicle turns to face the goal. Without
     # it a vehicle that last moved away from the goal held there, facing away, until the flight's
-    # timeout (mirror_corridor). 0: off.
-    turn_toward_goal_deg: float = 60.0
+    # timeout (mirror_corridor). Off by default (0): at 60 deg mirror_corridor reached its goal in
+    # 3 of 5 runs with 67-157 m flown, against 3 of 4 with 27-46 m without it (the vehicle turned
+    # back and forth in front of the blocked doorway instead of holding).
+    turn_toward_goal_deg: float = 0.0
     turn_step_m: float = 0.6
     # Candidates that keep this much beyond the vehicle radius from hard obstacles [m] are
     # preferred to those that only just keep the radius (ESDF voxels and tracking are not exact).
