@@ -218,11 +218,8 @@ def test_a_goal_behind_the_vehicle_gets_a_turning_candidate(planner: Planner) ->
     # Not to a vehicle under way (a move to rest from speed overshoots), nor where the map has
     # not observed the way (the camera looks elsewhere).
     moving = _state(yaw=0.0).model_copy(update={"velocity": (0.0, 1.0, 0.0)})
-    assert planner.plan(moving, behind, _esdf(), _reliability(), now_ns=NOW).candidates.shape == (
-        4,
-        H,
-        3,
-    )
+    plan_moving = planner.plan(moving, behind, _esdf(), _reliability(), now_ns=NOW)
+    assert plan_moving.candidates.shape == (4, H, 3)
     unseen = _esdf().model_copy(update={"observed": np.zeros((80, 80, 30), np.uint8)})
     plan_unseen = planner.plan(_state(yaw=0.0), behind, unseen, _reliability(), now_ns=NOW)
     assert plan_unseen.candidates.shape == (4, H, 3)

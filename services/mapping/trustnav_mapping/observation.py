@@ -500,8 +500,9 @@ def ray_samples(
     pixels of the image) at each depth, the rays at depth depths[i] thinned to every strides[i]-th
     of the grid in both directions (as subsample does). Built once per camera: a frame then only
     selects samples and rotates them, with no loop over depths."""
-    fx, fy, cx, cy = (np.float32(v) for v in intrinsics)
     height, width = shape
+    # The image pixel at the centre of each base cell, as subsample(image, base) picks it.
+    xn, yn = grid_coordinates(intrinsics, shape, base)
     depth = np.asarray(depths, dtype=np.float32)
     stride = np.asarray(strides, dtype=np.int64)
     pixels, sample_depths, offsets = [], [], []
@@ -509,12 +510,8 @@ def ray_samples(
         t = depth[stride == s]
         rows = np.arange(int(s) // 2, height, int(s))
         cols = np.arange(int(s) // 2, width, int(s))
-        # The image pixel at the centre of each base cell, as subsample(image, base) picks it.
-        first = np.float32(base // 2)
-        x = (first + np.float32(base) * cols.astype(np.float32) - cx) / fx
-        y = (first + np.float32(base) * rows.astype(np.float32) - cy) / fy
         ray = np.empty((len(rows), len(cols), 3), dtype=np.float32)
-        ray[..., 0], ray[..., 1], ray[..., 2] = x[None, :], y[:, None], 1.0
+        ray[..., 0], ray[..., 1], ray[..., 2] = xn[cols][None, :], yn[rows][:, None], 1.0
         ray = ray.reshape(-1, 3)
         pixel = (rows[:, None] * width + cols[None, :]).reshape(-1)
         pixels.append(np.repeat(pixel, len(t)))
