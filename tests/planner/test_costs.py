@@ -81,6 +81,26 @@ def test_outside_map_is_free_and_flat() -> None:
     assert grid.outside_fraction(far) == 1.0
 
 
+def test_bounds_are_obstacles_inside_the_grid_and_beyond_it() -> None:
+    # A free 2 m grid over z in [0, 2] in a room 3 m tall: the ceiling lies above the grid.
+    field = np.full((5, 5, 5), 2.0, dtype=np.float32)
+    grid = EsdfGrid(field, (0.0, 0.0, 0.0), 0.5, bounds=((-1.0, -1.0, 0.0), (5.0, 5.0, 3.0)))
+    p = torch.tensor(
+        [[1.0, 1.0, 1.0], [1.0, 1.0, 0.2], [1.0, 1.0, 2.8], [1.0, 1.0, 3.5]], requires_grad=True
+    )
+    value = grid.lookup(p)
+    value.sum().backward()
+    assert value.detach().tolist() == pytest.approx([1.0, 0.2, 0.2, -0.5], abs=1e-6)
+    # above the grid the ceiling still repels, and beyond the room it pulls back in
+    assert p.grad[2].tolist() == pytest.approx([0.0, 0.0, -1.0])
+    assert p.grad[3].tolist() == pytest.approx([0.0, 0.0, -1.0])
+    assert grid.outside_fraction(p[2:]) == 1.0
+    unbounded = EsdfGrid(field, (0.0, 0.0, 0.0), 0.5)
+    assert float(unbounded.lookup(p[2:3].detach())) == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="bounds"):
+        EsdfGrid(field, (0.0, 0.0, 0.0), 0.5, bounds=((0.0, 0.0, 0.0), (1.0, 0.0, 1.0)))
+
+
 def test_nan_is_refused_or_made_occupied() -> None:
     field = np.ones((3, 3, 3), dtype=np.float32)
     field[1, 1, 1] = np.nan

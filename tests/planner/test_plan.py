@@ -11,7 +11,6 @@ from trustnav_planner.plan import (
     PlannerConfig,
     PlanningError,
     choose_candidate,
-    geofence_distance,
     shift_plan,
     terminal_approach,
     within_limits,
@@ -119,16 +118,6 @@ def test_the_share_of_a_plan_in_unobserved_space_is_measured_and_reported(
     assert 0.0 < traj.cost_terms["unobserved_share"] <= 1.0
     with pytest.raises(ValueError, match="max_unobserved_share"):
         PlannerConfig(max_unobserved_share=1.5)
-
-
-def test_geofence_distance_is_the_distance_to_the_nearest_face() -> None:
-    d = geofence_distance((0.0, 0.0, 0.0), 0.5, (5, 3, 2), (0.0, 0.0, 0.0), (2.0, 1.0, 3.0), 2.0)
-    assert d.shape == (5, 3, 2) and d.dtype == np.float32
-    assert d[2, 1, 1] == pytest.approx(0.5)  # (1.0, 0.5, 0.5): 0.5 from the y and z faces
-    assert d[0, 1, 1] == pytest.approx(0.0)  # on the x = 0 face
-    assert d[4, 2, 1] == pytest.approx(0.0)
-    far = geofence_distance((10.0, 0.0, 0.0), 1.0, (2, 2, 2), (0.0, 0.0, 0.0), (2.0, 2.0, 2.0), 2.0)
-    assert np.all(far == -2.0)  # outside, clipped to the truncation
 
 
 def test_a_geofence_joins_the_hard_layer(planner: Planner) -> None:

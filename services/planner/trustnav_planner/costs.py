@@ -117,6 +117,11 @@ class EsdfGrid:
     ``free_distance_m`` (default: the layer's largest value, i.e. the truncation distance), so the
     distance rises smoothly to "far" one voxel beyond the edge and the gradient vanishes there.
     The planner cannot see obstacles it has no map of; ``outside_fraction`` lets it report that.
+
+    ``bounds`` (low, high), world [m]: a box known to hold all free space (the geofence, a room's
+    walls, floor and ceiling). Its faces are obstacles everywhere, beyond the grid as well as in it:
+    a local grid 3 m tall centred on a vehicle flying at 0.9 m ends below a 3 m ceiling, and a fence
+    merged into the grid alone let plans climb out of it into the ceiling.
     """
 
     def __init__(
@@ -126,6 +131,7 @@ class EsdfGrid:
         resolution_m: float,
         free_distance_m: float | None = None,
         name: str = "esdf",
+        bounds: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,
     ) -> None:
         distance = np.asarray(distance, dtype=np.float32)
         if distance.ndim != 3 or min(distance.shape) < 2:
@@ -159,6 +165,21 @@ class EsdfGrid:
         self._padded_extent = torch.tensor(
             [(n + 1) * self.resolution_m for n in self.shape], dtype=torch.float32
         )  # centre of first padded voxel to centre of last: (n + 2 - 1) voxels
+        self.bounds = None
+        if bounds is not None:
+            low, high = (np.asarray(b, dtype=np.float64) for b in bounds)
+            if (
+                low.shape != (3,)
+                or high.shape != (3,)
+                or not (np.isfinite(low).all() and np.isfinite(high).all() and (low < high).all())
+            ):
+                raise ValueError(
+                    f"{name}: bounds must be two finite 3-vectors with low < high, got {bounds}"
+                )
+            self.bounds = (
+                torch.tensor(low, dtype=torch.float32),
+                torch.tensor(high, dtype=torch.float32),
+            )
 
     def lookup(self, points_world: torch.Tensor) -> torch.Tensor:
         """Trilinear signed distance [m] at world points (..., 3) -> (...); differentiable in the points."""
@@ -172,8 +193,17 @@ class EsdfGrid:
         volume = self._volume.to(p.dtype)
         out = F.grid_sample(
             volume, grid, mode="bilinear", padding_mode="border", align_corners=True
-        )
-        return out.reshape(lead)
+        ).reshape(lead)
+        if self.bounds is None:
+            return out
+        return torch.minimum(out, self.bounds_distance(points_world))
+
+    def bounds_distance(self, points_world: torch.Tensor) -> torch.Tensor:
+        """Distance [m] of world points (..., 3) to the nearest face of ``bounds``, positive inside
+        and negative outside (by the farthest face crossed, unclipped so that guidance always
+        points back in); differentiable. Requires bounds."""
+        low, high = (b.to(points_world.dtype) for b in self.bounds)
+        return torch.minimum(points_world - low, high - points_world).amin(dim=-1)
 
     def outside_fraction(self, points_world: torch.Tensor) -> float:
         """Share of points (..., 3) outside the mapped volume (voxel centres +- half a voxel)."""

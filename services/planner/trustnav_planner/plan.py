@@ -93,7 +93,8 @@ class PlannerConfig:
     # When no candidate is within max_unobserved_share: those within this of the least share.
     unobserved_slack: float = 0.1
     # The flight's known bounds (a room's floor, walls and ceiling) [m], world frame: space
-    # outside them joins the hard layer, so a wall the camera has not seen still repels the plan.
+    # outside them joins the hard layer, within the local grid and beyond it, so a wall or a
+    # ceiling the camera has not seen still repels the plan.
     # None: only the map's obstacles.
     geofence_min: tuple[float, float, float] | None = None
     geofence_max: tuple[float, float, float] | None = None
@@ -245,7 +246,7 @@ class Planner:
             self.model, checkpoint.normalizer, checkpoint.schedule, config.sampler
         )
         torch.set_num_threads(config.threads)
-        self._grids: tuple[EsdfMap, EsdfGrid, EsdfGrid, list[str]] | None = None
+        self._grids: tuple[EsdfMap, tuple | None, EsdfGrid, EsdfGrid, list[str]] | None = None
         self._observed: tuple[EsdfMap, np.ndarray] | None = None
         self._generator = torch.Generator()
         if config.seed is not None:
@@ -455,20 +456,11 @@ class Planner:
         if age > cfg.stale_esdf_s:
             warnings.append(f"ESDF is {age:.2f} s old (> {cfg.stale_esdf_s} s)")
         # The service replans several times per map: build the torch grids once per map message.
-        if self._grids is None or self._grids[0] is not esdf:
+        fence = None if cfg.geofence_min is None else (cfg.geofence_min, cfg.geofence_max)
+        if self._grids is None or self._grids[0] is not esdf or self._grids[1] != fence:
             layers, grid_warnings = {}, []
             for name in ("hard", "soft"):
                 layer, n_bad = sanitize_layer(getattr(esdf, name), esdf.resolution_m)
-                if name == "hard" and cfg.geofence_min is not None:
-                    fence = geofence_distance(
-                        esdf.origin,
-                        esdf.resolution_m,
-                        layer.shape,
-                        cfg.geofence_min,
-                        cfg.geofence_max,
-                        esdf.truncation_m,
-                    )
-                    layer = np.minimum(layer, fence)
                 if n_bad:
                     if cfg.esdf_nan == "refuse":
                         raise PlanningError(
@@ -478,10 +470,16 @@ class Planner:
                         f"ESDF {name} layer: {n_bad} non-finite voxel(s) treated as occupied"
                     )
                 layers[name] = EsdfGrid(
-                    layer, esdf.origin, esdf.resolution_m, esdf.truncation_m, name=f"esdf.{name}"
+                    layer,
+                    esdf.origin,
+                    esdf.resolution_m,
+                    esdf.truncation_m,
+                    name=f"esdf.{name}",
+                    # The geofence joins the hard layer, everywhere (beyond the local grid too).
+                    bounds=fence if name == "hard" else None,
                 )
-            self._grids = (esdf, layers["hard"], layers["soft"], grid_warnings)
-        _, hard, soft, grid_warnings = self._grids
+            self._grids = (esdf, fence, layers["hard"], layers["soft"], grid_warnings)
+        _, _, hard, soft, grid_warnings = self._grids
         return CostInputs(frame=frame, hard=hard, soft=soft), warnings + grid_warnings
 
     def _tokens(
@@ -579,24 +577,6 @@ class Planner:
                 f"{outside:.0%} of the plan lies outside the mapped volume (treated as free)"
             )
         return warnings
-
-
-def geofence_distance(
-    origin: tuple[float, float, float],
-    resolution_m: float,
-    shape: tuple[int, int, int],
-    low: tuple[float, float, float],
-    high: tuple[float, float, float],
-    truncation_m: float,
-) -> np.ndarray:
-    """float32 shape: distance [m] from each voxel centre (origin + index * resolution_m) to the
-    nearest face of the box [low, high], positive inside and negative outside (by the farthest
-    face crossed), clipped to +-truncation_m, as an ESDF layer stores it."""
-    lo, hi = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
-    axes = [origin[i] + resolution_m * np.arange(shape[i]) for i in range(3)]
-    x, y, z = (np.minimum(a - lo[i], hi[i] - a) for i, a in enumerate(axes))
-    inside = np.minimum(np.minimum(x[:, None, None], y[None, :, None]), z[None, None, :])
-    return np.clip(inside, -truncation_m, truncation_m).astype(np.float32)
 
 
 def choose_candidate(
