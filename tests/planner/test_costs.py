@@ -95,6 +95,12 @@ def test_bounds_are_obstacles_inside_the_grid_and_beyond_it() -> None:
     assert p.grad[2].tolist() == pytest.approx([0.0, 0.0, -1.0])
     assert p.grad[3].tolist() == pytest.approx([0.0, 0.0, -1.0])
     assert grid.outside_fraction(p[2:]) == 1.0
+    # at the voxel centres, the layer with the faces joined is what the lookup reads
+    centre = torch.tensor([[1.0, 1.5, 0.0], [2.0, 2.0, 2.0]])
+    np.testing.assert_allclose(
+        grid.bounded_distance()[[2, 4], [3, 4], [0, 4]], grid.lookup(centre).numpy(), atol=1e-6
+    )
+    assert grid.bounded_distance()[:, :, 0].max() == 0.0  # the floor
     unbounded = EsdfGrid(field, (0.0, 0.0, 0.0), 0.5)
     assert float(unbounded.lookup(p[2:3].detach())) == pytest.approx(2.0)
     with pytest.raises(ValueError, match="bounds"):

@@ -140,6 +140,33 @@ def test_a_geofence_joins_the_hard_layer(planner: Planner) -> None:
         PlannerConfig(geofence_min=(0.0, 0.0, 0.0), geofence_max=(1.0, 0.0, 1.0))
 
 
+def test_the_route_searches_the_map_with_the_geofence_in_it(
+    planner: Planner, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Beyond a room's wall the map knows nothing (free): a route through there leads the vehicle
+    # round the outside of the room, into the wall.
+    import trustnav_planner.plan as plan_module
+
+    seen = {}
+
+    def spy(hard, origin, resolution_m, *args, **kwargs):
+        seen["hard"], seen["origin"] = hard, np.asarray(origin)
+        return None
+
+    monkeypatch.setattr(plan_module, "route_subgoal", spy)
+    x, y, _ = _state().pose.position
+    fence = {"geofence_min": (x - 5, y - 1.0, 0.0), "geofence_max": (x + 5, y + 5, 3.0)}
+    routed = Planner(planner.checkpoint, replace(planner.config, route_subgoals=True, **fence))
+    routed.plan(_state(), GOAL, _esdf(), _reliability(), now_ns=NOW)
+
+    def row(world_y: float) -> int:
+        return round((world_y - seen["origin"][1]) / 0.1)
+
+    assert seen["hard"][:, row(y - 1.5)].max() < 0  # outside the fence: an obstacle
+    assert seen["hard"][:, row(y - 0.5), 10].min() == pytest.approx(0.5, abs=1e-5)
+    assert seen["hard"][:, row(y + 1.0), 10].min() == pytest.approx(1.0, abs=1e-5)
+
+
 def test_flyable_candidates_come_first_and_an_unflyable_plan_is_reported() -> None:
     costs = np.array([1.0, 0.5, 2.0])
     clear = np.array([0.3, 0.3, 0.3])

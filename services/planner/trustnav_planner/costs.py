@@ -166,6 +166,7 @@ class EsdfGrid:
             [(n + 1) * self.resolution_m for n in self.shape], dtype=torch.float32
         )  # centre of first padded voxel to centre of last: (n + 2 - 1) voxels
         self.bounds = None
+        self._bounded: np.ndarray | None = None
         if bounds is not None:
             low, high = (np.asarray(b, dtype=np.float64) for b in bounds)
             if (
@@ -197,6 +198,22 @@ class EsdfGrid:
         if self.bounds is None:
             return out
         return torch.minimum(out, self.bounds_distance(points_world))
+
+    def bounded_distance(self) -> np.ndarray:
+        """float32 (X, Y, Z): the layer at its voxel centres with the faces of ``bounds`` joined
+        (what ``lookup`` reads there), for searches over the grid itself (route.py)."""
+        if self.bounds is None:
+            return self.distance
+        if self._bounded is None:
+            axes = [
+                self.origin[a] + self.resolution_m * np.arange(n) for a, n in enumerate(self.shape)
+            ]
+            centres = torch.from_numpy(
+                np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).astype(np.float32)
+            )
+            fence = self.bounds_distance(centres).numpy()
+            self._bounded = np.minimum(self.distance, fence)
+        return self._bounded
 
     def bounds_distance(self, points_world: torch.Tensor) -> torch.Tensor:
         """Distance [m] of world points (..., 3) to the nearest face of ``bounds``, positive inside

@@ -312,7 +312,7 @@ class Planner:
         if cfg.route_subgoals and cost_inputs.hard is not None:
             hard = cost_inputs.hard
             route = route_subgoal(
-                hard.distance,
+                hard.bounded_distance(),
                 hard.origin,
                 hard.resolution_m,
                 start_position,
