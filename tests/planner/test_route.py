@@ -57,3 +57,18 @@ def test_beyond_the_grid_the_route_leaves_through_the_border_and_vehicle_can_esc
     assert route.reaches_goal
     np.testing.assert_allclose(route.subgoal[:2], [4.5, 4.0], atol=0.3)
     assert route_subgoal(hard, ORIGIN, RES, np.array([-5.0, 0, 1.5]), goal, 0.3, 3.5) is None
+
+
+def test_a_goal_beyond_the_grid_is_not_reached_out_of_the_back_of_the_grid() -> None:
+    # A wall across the whole grid between the vehicle and a goal beyond its east border: leaving
+    # through the west, north or south border, the straight rest to the goal would cross the wall.
+    start, goal = np.array([1.0, 4.0, 1.5]), np.array([20.0, 4.0, 1.5])
+    route = route_subgoal(_room(wall_x=4.0), ORIGIN, RES, start, goal, 0.3, 3.5)
+    assert not route.reaches_goal and not route.detour
+    # with an opening the way east is found
+    route = route_subgoal(_room(wall_x=4.0, gap=(6.0, 7.5)), ORIGIN, RES, start, goal, 0.3, 3.5)
+    assert route.reaches_goal and route.detour and route.subgoal[1] > 4.5
+    # a goal beyond both the east and the north border may be left towards through either
+    north_east = np.array([20.0, 30.0, 1.5])
+    route = route_subgoal(_room(wall_x=4.0), ORIGIN, RES, start, north_east, 0.3, 3.5)
+    assert route.reaches_goal and route.subgoal[1] > 5.0

@@ -46,8 +46,9 @@ def route_subgoal(
     origin + (i, j, k) * resolution_m), keeping ``radius_m`` clear, at the height of ``start``.
 
     Cells within ``escape_m`` of the vehicle are passable, so a vehicle inside a virtual obstacle
-    can leave it. A goal outside the grid is reached through the grid's border: the route ends at
-    the cell minimising route length + straight distance to the goal. Returns None when the
+    can leave it. A goal outside the grid is reached through the grid's border on the goal's side:
+    the route ends at the cell of that border minimising route length + straight distance to the
+    goal. Returns None when the
     vehicle is outside the grid (no map to route on)."""
     hard = np.asarray(hard, dtype=np.float32)
     origin_a = np.asarray(origin, dtype=np.float64)
@@ -72,9 +73,15 @@ def route_subgoal(
     reachable = np.isfinite(cumulative)
     goal_xy = np.rint((goal[:2] - origin_a[:2]) / resolution_m).astype(int)
     goal_outside = bool(np.any(goal_xy < 0) or goal_xy[0] >= nx or goal_xy[1] >= ny)
+    # Exits: the border cells on the sides the goal lies beyond. From a cell on any other side
+    # the straight rest to the goal would cross the grid again, through whatever blocked the way
+    # inside it (a route out of the back of the grid led the vehicle away from a blocked doorway
+    # and back, in loops).
     border = np.zeros_like(reachable)
-    border[[0, -1], :] = True
-    border[:, [0, -1]] = True
+    border[0, :] |= goal_xy[0] < 0
+    border[-1, :] |= goal_xy[0] >= nx
+    border[:, 0] |= goal_xy[1] < 0
+    border[:, -1] |= goal_xy[1] >= ny
     if not goal_outside and reachable[goal_xy[0], goal_xy[1]]:
         end, reaches_goal = (int(goal_xy[0]), int(goal_xy[1])), True
     elif goal_outside and (reachable & border).any():
