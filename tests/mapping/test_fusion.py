@@ -93,7 +93,8 @@ def test_reliable_free_space_clears_and_unreliable_never_does(room, integrate):
 
 
 def test_unobserved_voxels_decay(room, integrate):
-    core = MappingCore(MappingConfig(decay_s=1.0))
+    # The pillar is 2 m from the camera: nothing is kept near the vehicle here.
+    core = MappingCore(MappingConfig(decay_s=1.0, decay_keep_m=0.0))
     integrate(core, room, (6.3, 4.3, 1.5), 0.0)
     integrate(core, room, (0.0, 4.3, 1.5), 0.5)
     assert hard_log_odds(core, PILLAR_SURFACE)[0] > 0
@@ -103,6 +104,19 @@ def test_unobserved_voxels_decay(room, integrate):
     assert esdf.query(PILLAR_FACE)[0][0] > 0.5
     i, j, k = np.floor((PILLAR_FACE[0] - esdf.origin) / esdf.resolution_m + 0.5).astype(int)
     assert not esdf.observed[i, j, k]
+
+
+def test_what_lies_within_reach_of_the_vehicle_is_not_forgotten(room, integrate):
+    # Seen once, then 2.5 s looking the other way: a pillar 2 m in front of the vehicle stays
+    # while the vehicle is within decay_keep_m of it, and goes once the vehicle has left.
+    core = MappingCore(MappingConfig(decay_s=1.0, decay_keep_m=2.5))
+    integrate(core, room, (6.3, 4.3, 1.5), 0.0)
+    for t in np.arange(0.5, 3.0, 0.1):
+        integrate(core, room, (0.0, 4.3, 1.5), t)
+    assert hard_log_odds(core, PILLAR_SURFACE)[0] > 0
+    for t in np.arange(3.0, 4.5, 0.1):
+        integrate(core, room, (0.0, 4.3, 1.5), t, eye=(2.0, 4.3, 1.5))
+    assert hard_log_odds(core, PILLAR_SURFACE)[0] == 0
 
 
 def test_world_grid_recentres_and_keeps_the_overlap(room, integrate):

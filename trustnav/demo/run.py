@@ -74,6 +74,14 @@ def _vehicle_starts(scene, count: int, start) -> list[tuple[float, float, float]
     return [tuple(base + np.array([0.0, 1.2 * i * (-1) ** i, 0.0])) for i in range(count)]
 
 
+#: [m] the gateway refuses a plan through a voxel whose hard distance is at or below this: one
+#: voxel of the mapping's 0.1 m grid, so a plan may not pass through a voxel beside an obstacle
+#: voxel. The planner keeps its radius where it can; where no candidate does it sends the
+#: cheapest, reported as degraded, and with 0 the gateway flew one that read 0.10 m beside
+#: mirror_corridor's lintel (0.07 m of true clearance, a contact; session 7). With the body's
+#: 0.2 m, two voxels, the vehicle held beside the phantom obstacles near that scene's goal.
+OCCUPANCY_CLEARANCE_M = 0.1
+
 #: [m] the room's faces are pulled in by this much for the gateway's geofence
 GEOFENCE_MARGIN_M = 0.3
 
@@ -101,9 +109,11 @@ def _services(
     namespaces = _namespaces(config.vehicles)
     all_ns = json.dumps(namespaces)
     # The gateway refuses a plan that would leave the room (through a ceiling the map has not
-    # seen); the planner's fence matches it (geofences).
+    # seen); the planner's fence matches it (geofences). It also refuses one through a voxel next
+    # to a mapped obstacle (OCCUPANCY_CLEARANCE_M).
     gateway_fence, planner_fence = geofences(json.loads(scene_path.read_text())["bounds"])
-    geofence = {"TRUSTNAV_GATEWAY_SUPERVISOR": json.dumps(gateway_fence)}
+    supervisor = {**gateway_fence, "occupancy_clearance_m": OCCUPANCY_CLEARANCE_M}
+    geofence = {"TRUSTNAV_GATEWAY_SUPERVISOR": json.dumps(supervisor)}
     entries: list[ServiceEntry] = []
     for i, ns in enumerate(namespaces):
         port = MAVLINK_BASE_PORT + 10 * i + (config.port or 0) % 1000

@@ -135,6 +135,13 @@ class MappingConfig(BaseModel):
     decay_s: float = Field(
         30.0, gt=0.0, description="voxels not observed for this long are forgotten (inf: never) [s]"
     )
+    decay_keep_m: float = Field(
+        2.0,
+        ge=0.0,
+        description="voxels within this of the vehicle along every axis are not forgotten: a wall "
+        "beside a vehicle that has hovered for decay_s looking elsewhere is still there (one "
+        "was forgotten so, and flown into) [m]",
+    )
 
     # --- ESDF ------------------------------------------------------------------------------
     truncation_m: float = Field(

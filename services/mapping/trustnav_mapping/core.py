@@ -61,7 +61,7 @@ class MappingCore:
         center = obs.camera_position if center is None else np.asarray(center, dtype=np.float64)
         # The world grid rolls with the vehicle so that the local grid always lies inside it.
         self.map.ensure_contains(self.local_lo(center), self.local_size)
-        self.map.integrate(obs, (int(stamp_ns) - self._epoch_ns) * 1e-9)
+        self.map.integrate(obs, (int(stamp_ns) - self._epoch_ns) * 1e-9, center)
         self.used_reliability = reliability is not None
         self.stage_ms["observe"] = (observed - started) * 1e3
         self.stage_ms["fuse"] = (time.perf_counter() - observed) * 1e3

@@ -124,8 +124,10 @@ class FusedMap:
         flat[~inside] = outside
         return flat
 
-    def integrate(self, obs: Observation, stamp_s: float) -> None:
-        """Fold one frame in. Each touched voxel takes the frame's strongest evidence about it, once:
+    def integrate(
+        self, obs: Observation, stamp_s: float, vehicle: np.ndarray | None = None
+    ) -> None:
+        """Fold one frame in (vehicle: where it is [m, world], for decay; None: the camera). Each touched voxel takes the frame's strongest evidence about it, once:
         a depth hit, else a virtual hard hit, else a soft hit, else a free-space miss; so a frame
         never clears what it also sees as solid, and a voxel crossed by many rays moves once."""
         c = self.config
@@ -170,7 +172,7 @@ class FusedMap:
         # Whole 12-byte cells scatter about twice as fast as rows of three floats.
         cell = np.dtype((np.void, cells.itemsize * 3))
         cells.view(cell).reshape(-1)[touched] = current.view(cell).reshape(-1)
-        self.decay(stamp_s)
+        self.decay(stamp_s, obs.camera_position if vehicle is None else vehicle)
 
     def _drop_known_free(
         self, index: np.ndarray, is_open: np.ndarray, layer: int, spare: int
@@ -185,9 +187,11 @@ class FusedMap:
         drop[candidate] = value <= np.float32(self.config.open_ray_free_below)
         return index[~drop]
 
-    def decay(self, now_s: float) -> None:
-        """Forget voxels last observed more than decay_s ago. Swept every decay_s / 10 of map time,
-        so a voxel goes within 1.1 decay_s of its last observation."""
+    def decay(self, now_s: float, vehicle: np.ndarray | None = None) -> None:
+        """Forget voxels last observed more than decay_s ago, except those within decay_keep_m of
+        ``vehicle`` [m, world] along every axis (it may be right beside them). Swept every
+        decay_s / 10 of map time, so a voxel goes within 1.1 decay_s of its last observation (or
+        of the vehicle leaving it)."""
         c = self.config
         if not np.isfinite(c.decay_s) or now_s - self._last_decay_s < c.decay_s / 10:
             return
@@ -196,6 +200,12 @@ class FusedMap:
         last_seen = self.last_seen
         stale = last_seen < np.float32(now_s - c.decay_s)
         stale &= last_seen > NEVER
+        if vehicle is not None and c.decay_keep_m > 0 and self.origin_index is not None:
+            centre = np.floor(np.asarray(vehicle, dtype=np.float64) / c.resolution_m)
+            reach = int(np.ceil(c.decay_keep_m / c.resolution_m))
+            lo = np.clip(centre.astype(np.int64) - self.origin_index - reach, 0, self.shape)
+            hi = np.clip(centre.astype(np.int64) - self.origin_index + reach + 1, 0, self.shape)
+            stale[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] = False
         cells = self.cells.reshape(-1, 3)
         cell = np.dtype((np.void, cells.itemsize * 3))
         cells.view(cell).reshape(-1)[np.flatnonzero(stale)] = UNKNOWN.view(cell)[0]
