@@ -127,9 +127,10 @@ class FusedMap:
     def integrate(
         self, obs: Observation, stamp_s: float, vehicle: np.ndarray | None = None
     ) -> None:
-        """Fold one frame in (vehicle: where it is [m, world], for decay; None: the camera). Each touched voxel takes the frame's strongest evidence about it, once:
+        """Fold one frame in. Each touched voxel takes the frame's strongest evidence about it, once:
         a depth hit, else a virtual hard hit, else a soft hit, else a free-space miss; so a frame
-        never clears what it also sees as solid, and a voxel crossed by many rays moves once."""
+        never clears what it also sees as solid, and a voxel crossed by many rays moves once.
+        vehicle: where it is [m, world], for decay; None: the camera."""
         c = self.config
         evidence = self._evidence
         # Later writes win: the order of the clouds is the order of precedence. Points outside
@@ -201,10 +202,11 @@ class FusedMap:
         stale = last_seen < np.float32(now_s - c.decay_s)
         stale &= last_seen > NEVER
         if vehicle is not None and c.decay_keep_m > 0 and self.origin_index is not None:
-            centre = np.floor(np.asarray(vehicle, dtype=np.float64) / c.resolution_m)
+            world_voxel = np.floor(np.asarray(vehicle, dtype=np.float64) / c.resolution_m)
+            cell = world_voxel.astype(np.int64) - self.origin_index
             reach = int(np.ceil(c.decay_keep_m / c.resolution_m))
-            lo = np.clip(centre.astype(np.int64) - self.origin_index - reach, 0, self.shape)
-            hi = np.clip(centre.astype(np.int64) - self.origin_index + reach + 1, 0, self.shape)
+            lo = np.clip(cell - reach, 0, self.shape)
+            hi = np.clip(cell + reach + 1, 0, self.shape)
             stale[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] = False
         cells = self.cells.reshape(-1, 3)
         cell = np.dtype((np.void, cells.itemsize * 3))
