@@ -123,3 +123,10 @@ def test_flown_path_follows_a_loop_that_the_waypoints_do_not_show():
     assert path[:, 1].max() == pytest.approx(0.15, abs=0.005)
     steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
     assert steps.max() <= 0.05 and len(path) >= 8
+
+
+def test_a_hold_that_looks_sends_the_heading_too():
+    message = setpoints.hold_setpoint(np.array([1.0, -2.0, 1.5]), 10, 1, 1, yaw_enu=np.pi / 2)
+    assert message.type_mask == 0x09F8  # position and yaw; velocity, acceleration, rate ignored
+    assert message.yaw == pytest.approx(0.0)  # ENU north is NED heading 0
+    assert (message.x, message.y, message.z) == pytest.approx((-2.0, 1.0, -1.5))

@@ -342,3 +342,45 @@ def test_occupancy_config_rejects_bad_values():
         SupervisorConfig(max_map_age_s=0.0)
     with pytest.raises(ValueError, match="escape_radius_m"):
         SupervisorConfig(escape_radius_m=float("nan"))
+
+
+# -- looking towards what blocks the plans (rule 9) --------------------------------------------
+
+
+def test_a_vehicle_held_by_refused_plans_turns_to_look_where_they_were_blocked():
+    # A wall at y >= 1 (north); the plans go north through it; the vehicle faces wherever.
+    sup = Supervisor(SupervisorConfig(look_sweep_deg=30.0, look_period_s=4.0))
+    wall_north = (slice(None), slice(cell(1.0, axis=1), None), slice(None))
+    sup.offer_map(esdf_map(T0, [(wall_north, -0.1)]), T0, flying())
+    north = Plan.from_arrays(T0, 0.1, np.arange(21)[:, None] * [0.0, 0.1, 0.0] + [0, 0, 1.5], None)
+    assert not sup.offer(north, T0, flying())
+    first = sup.step(T0, flying())
+    assert first.action == "hold" and first.hold_yaw == pytest.approx(np.pi / 2)  # at the wall
+    assert np.allclose(first.hold_position, (0.0, 0.0, 1.5))  # turning in place, not moving
+    # A quarter period on, the sweep is at its widest; while refusals keep coming it goes on.
+    later = T0 + S
+    assert not sup.offer(Plan.from_arrays(later, 0.1, north.waypoints, None), later, flying())
+    swept = sup.step(later, flying())
+    assert swept.hold_yaw == pytest.approx(np.pi / 2 + np.radians(30.0))
+    assert np.allclose(swept.hold_position, first.hold_position)
+    assert sup.counters["looks_when_blocked"] == 1 and sup.counters["hold_cycles_looking"] == 2
+    # Refusals stop coming (no planner): the heading is kept.
+    assert sup.step(later + 2 * S, flying()).hold_yaw is None
+    # A plan that passes ends the look.
+    sup.offer_map(esdf_map(later, []), later, flying())
+    east = line(stamp_ns=later + 2 * S)
+    assert sup.offer(east, later + 2 * S, flying())
+    assert sup.step(later + 2 * S, flying()).action == "track"
+
+
+def test_holds_for_other_reasons_and_looking_turned_off_keep_the_heading():
+    sup = Supervisor()
+    assert sup.step(T0, flying()).hold_yaw is None  # no plan at all
+    assert not sup.offer(line(speed=9.0), T0, flying())  # too fast: rule 1, not an obstacle
+    assert sup.step(T0, flying()).hold_yaw is None
+    off = Supervisor(SupervisorConfig(look_when_blocked=False))
+    off.offer_map(esdf_map(T0, [(wall_x(1.0), -0.1)]), T0, flying())
+    assert not off.offer(line(), T0, flying())
+    assert off.step(T0, flying()).hold_yaw is None
+    with pytest.raises(ValueError, match="look_period_s"):
+        SupervisorConfig(look_period_s=0.0)

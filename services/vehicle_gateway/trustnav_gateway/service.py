@@ -329,7 +329,13 @@ class Gateway:
                 )
             )
         elif decision.action == "hold":
-            self.link.send(setpoints.hold_setpoint(decision.hold_position, boot_ms, *self.target))
+            # Rule 9 turns the heading only where the gateway owns it (yaw_along_path).
+            yaw = decision.hold_yaw if self.settings.yaw_along_path else None
+            if yaw is not None:
+                self._last_yaw = yaw  # tracking resumes from the heading looked at
+            self.link.send(
+                setpoints.hold_setpoint(decision.hold_position, boot_ms, *self.target, yaw)
+            )
         for event in self.supervisor.drain_events():
             self.safety_out.put(event)
         if decision.status != self.status:

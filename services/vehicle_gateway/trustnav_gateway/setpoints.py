@@ -27,6 +27,8 @@ MASK_PVA = IGNORE_YAW | IGNORE_YAW_RATE  # 0x0C00
 MASK_PVA_YAW = IGNORE_YAW_RATE  # 0x0800
 #: Position only: fly to the point and hold it (the hold setpoint).
 MASK_POSITION = IGNORE_VELOCITY | IGNORE_ACCELERATION | IGNORE_YAW | IGNORE_YAW_RATE  # 0x0DF8
+#: Position and yaw: hold the point, turn to a heading (a hold that looks, supervisor rule 9).
+MASK_POSITION_YAW = IGNORE_VELOCITY | IGNORE_ACCELERATION | IGNORE_YAW_RATE  # 0x09F8
 
 #: Below this horizontal speed [m/s] the path direction is noise, so the yaw is kept.
 YAW_MIN_SPEED_MPS = 0.2
@@ -205,16 +207,21 @@ def tracking_setpoint(
 
 
 def hold_setpoint(
-    position_enu: np.ndarray, time_boot_ms: int, target_system: int, target_component: int
+    position_enu: np.ndarray,
+    time_boot_ms: int,
+    target_system: int,
+    target_component: int,
+    yaw_enu: float | None = None,
 ) -> mavlink.MAVLink_set_position_target_local_ned_message:
-    """SET_POSITION_TARGET_LOCAL_NED holding a position (type_mask 0x0DF8, heading kept)."""
+    """SET_POSITION_TARGET_LOCAL_NED holding a position: heading kept (type_mask 0x0DF8), or
+    turned to ``yaw_enu`` [rad, ENU] (0x09F8)."""
     p = frames.enu_to_ned(position_enu)
     return mavlink.MAVLink_set_position_target_local_ned_message(
         time_boot_ms,
         target_system,
         target_component,
         mavlink.MAV_FRAME_LOCAL_NED,
-        MASK_POSITION,
+        MASK_POSITION if yaw_enu is None else MASK_POSITION_YAW,
         *(float(c) for c in p),
         0.0,
         0.0,
@@ -222,6 +229,6 @@ def hold_setpoint(
         0.0,
         0.0,
         0.0,
-        0.0,
+        0.0 if yaw_enu is None else frames.yaw_enu_to_ned(yaw_enu),
         0.0,
     )

@@ -46,6 +46,15 @@ class SupervisorConfig:
     require_map: refuse plans, and brake a flown one, while the occupancy check is off. Off by
         default: the gateway also flies without a mapping service (takeoff, the trust-check
         pattern, a mapping restart), and then reports itself degraded instead.
+
+    Looking (rule 9): a vehicle held because plans run into an occupied voxel turns, in place,
+    towards where they were blocked, so that its camera sees that place again. An obstacle the map
+    keeps from an unreliable glance (glare, a reflection) is cleared only by looking at it through
+    reliable pixels, and a held vehicle otherwise keeps facing wherever it last flew.
+    look_when_blocked: turn the held vehicle so (off: the heading is kept, as in any other hold).
+    look_sweep_deg / look_period_s: the heading sweeps this far either side of the blocked
+        direction, once per period, so that the place is seen through other pixels too (a glare
+        spot or a reflection moves across the image as the camera turns; 0: face it only).
     """
 
     stale_after_s: float = 0.5
@@ -63,6 +72,9 @@ class SupervisorConfig:
     max_map_age_s: float = 2.0
     escape_radius_m: float = 0.2
     require_map: bool = False
+    look_when_blocked: bool = True
+    look_sweep_deg: float = 45.0
+    look_period_s: float = 8.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -74,13 +86,19 @@ class SupervisorConfig:
             "max_tracking_error_m",
             "brake_decel_mps2",
             "max_map_age_s",
+            "look_period_s",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(
                     f"SupervisorConfig.{name} must be a finite number > 0, got {value!r}"
                 )
-        for name in ("link_recovery_hold_s", "occupancy_clearance_m", "escape_radius_m"):
+        for name in (
+            "link_recovery_hold_s",
+            "occupancy_clearance_m",
+            "escape_radius_m",
+            "look_sweep_deg",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(
@@ -115,12 +133,15 @@ class VehicleSnapshot:
 
 @dataclass(frozen=True)
 class Decision:
-    """What to send this cycle: a tracking sample, a hold position, or nothing (idle / link lost)."""
+    """What to send this cycle: a tracking sample, a hold position, or nothing (idle / link lost).
+
+    hold_yaw: the heading [rad, ENU] a hold turns to (rule 9), None: the heading is kept."""
 
     action: Literal["track", "hold", "none"]
     status: str
     sample: Sample | None = None
     hold_position: np.ndarray | None = None
+    hold_yaw: float | None = None
 
 
 def check_plan(
@@ -182,6 +203,23 @@ class _Hold:
     reason: str
 
 
+#: a held vehicle looks towards the blocked place while refusals keep coming this often [s]
+LOOK_MEMORY_S = 1.0
+#: closer than this horizontally [m] the direction to the blocked place is noise: no look
+LOOK_MIN_DISTANCE_M = 0.3
+
+
+@dataclass
+class _Blocked:
+    """Where refused plans ran into an occupied voxel (rule 9): the newest place, when the
+    refusals began and when the newest came [ns]; looking: the held vehicle has begun to look."""
+
+    position: np.ndarray
+    since_ns: int
+    last_ns: int
+    looking: bool = False
+
+
 @dataclass
 class Supervisor:
     """Owns the current plan and the hold; offer() plans as they arrive, step() every cycle.
@@ -204,6 +242,7 @@ class Supervisor:
     _state_stale: bool = False
     _grid: OccupancyGrid | None = None
     _occupancy: str = ""
+    _blocked: _Blocked | None = None
 
     @property
     def plan(self) -> Plan | None:
@@ -259,13 +298,14 @@ class Supervisor:
                 return False
             checked = f"occupancy not checked ({self.occupancy})"
         else:
-            where = self._enters_obstacle(plan, now_ns, position, grid)
-            if where is not None:
-                self._refuse_occupied(plan, where, now_ns, position, grid)
+            hit = self._first_obstacle(plan, now_ns, position, grid)
+            if hit is not None:
+                self._refuse_occupied(plan, hit, now_ns, position, grid)
                 return False
             checked = "clear of the map"
         self._plan = plan
         self._hold_reason = "no plan"
+        self._blocked = None
         self._event(now_ns, "accept", f"within limits; {checked}", plan.stamp_ns)
         return True
 
@@ -299,14 +339,21 @@ class Supervisor:
     def _refuse_occupied(
         self,
         plan: Plan,
-        where: str,
+        hit: tuple[str, np.ndarray],
         now_ns: int,
         position: np.ndarray | None,
         grid: OccupancyGrid,
     ) -> None:
-        """Refuse a plan through an occupied voxel; the previous plan goes on if it is still fresh
-        and clear of the same map, else hold until a plan passes."""
+        """Refuse a plan through an occupied voxel (hit: where, in words and as a point); the
+        previous plan goes on if it is still fresh and clear of the same map, else hold until a
+        plan passes, looking towards the place (rule 9)."""
         self.counters["plans_refused_occupied"] += 1
+        where, point = hit
+        blocked = self._blocked
+        if blocked is None or (now_ns - blocked.last_ns) * 1e-9 > LOOK_MEMORY_S:
+            self._blocked = _Blocked(point, now_ns, now_ns)
+        else:
+            blocked.position, blocked.last_ns = point, now_ns
         previous = self._plan
         if previous is None:
             fallback = "no previous plan: holding"
@@ -323,7 +370,15 @@ class Supervisor:
     def _enters_obstacle(
         self, plan: Plan, now_ns: int, position: np.ndarray | None, grid: OccupancyGrid
     ) -> str | None:
-        """Where the plan, from now on, enters an occupied voxel of ``grid``, in words; None: clear.
+        """Where the plan, from now on, enters an occupied voxel of ``grid``, in words; None: clear."""
+        hit = self._first_obstacle(plan, now_ns, position, grid)
+        return None if hit is None else hit[0]
+
+    def _first_obstacle(
+        self, plan: Plan, now_ns: int, position: np.ndarray | None, grid: OccupancyGrid
+    ) -> tuple[str, np.ndarray] | None:
+        """(in words, the point) where the plan, from now on, first enters an occupied voxel of
+        ``grid``; None: clear.
 
         The path is the one sample() flies, every half voxel; the part already flown is skipped,
         and the vehicle may leave an obstacle it sits in (escape_radius_m, see occupancy.py)."""
@@ -333,10 +388,11 @@ class Supervisor:
             return None
         where, i = float(u[hit.index]), int(u[hit.index])
         at = f"at waypoint {i}" if where == i else f"between waypoints {i} and {i + 1}"
-        return (
+        words = (
             f"enters an occupied voxel {at} {_fmt(hit.position)}: "
             f"{hit.describe_distance(self.config.occupancy_clearance_m)}"
         )
+        return words, np.asarray(hit.position, dtype=np.float64)
 
     def _usable_grid(self, now_ns: int) -> OccupancyGrid | None:
         """The map to check against, or None while the occupancy check is off (no map, too old,
@@ -462,7 +518,28 @@ class Supervisor:
 
     def _idle(self, status: str) -> Decision:
         self._plan, self._hold, self._tracking = None, None, False
+        self._blocked = None
         return Decision("none", status)
+
+    def _look_yaw(self, now_ns: int, position: np.ndarray) -> float | None:
+        """Rule 9: the heading [rad, ENU] a held vehicle turns to, towards where the refused plans
+        were blocked and sweeping about it; None (keep the heading) when looking is off, the
+        refusals stopped, or the place lies (about) straight above or below."""
+        blocked = self._blocked
+        if not self.config.look_when_blocked or blocked is None or self._commanded_hold:
+            return None
+        if (now_ns - blocked.last_ns) * 1e-9 > LOOK_MEMORY_S:
+            return None
+        dx, dy = (blocked.position - np.asarray(position, dtype=np.float64))[:2]
+        if math.hypot(dx, dy) < LOOK_MIN_DISTANCE_M:
+            return None
+        if not blocked.looking:
+            blocked.looking = True
+            self.counters["looks_when_blocked"] += 1
+            logger.info("holding: looking towards the blocked place %s", _fmt(blocked.position))
+        phase = 2.0 * math.pi * (now_ns - blocked.since_ns) * 1e-9 / self.config.look_period_s
+        sweep = math.radians(self.config.look_sweep_deg) * math.sin(phase)
+        return math.atan2(dy, dx) + sweep
 
     def _holding(
         self, now_ns: int, vehicle: VehicleSnapshot, reason: str, announce: bool = True
@@ -482,4 +559,7 @@ class Supervisor:
             if announce:
                 self._event(now_ns, "hold", f"{reason}: holding at {_fmt(point)}")
         status = "holding: commanded" if self._commanded_hold else f"holding: {self._hold.reason}"
-        return Decision("hold", status, hold_position=self._hold.position.copy())
+        yaw = self._look_yaw(now_ns, vehicle.position)
+        if yaw is not None:
+            self.counters["hold_cycles_looking"] += 1
+        return Decision("hold", status, hold_position=self._hold.position.copy(), hold_yaw=yaw)
