@@ -96,7 +96,7 @@ services:
         <<: *slim
         PACKAGES: schemas services/mapping .
         SERVICES: mapping
-        IMPORTS: scipy edt
+        IMPORTS: scipy edt threadpoolctl
         FORBID: torch open3d
     command: ["trustnav", "service", "mapping"]
     network_mode: host

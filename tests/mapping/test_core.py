@@ -2,8 +2,9 @@
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_info
 
-from trustnav_mapping.core import MappingCore
+from trustnav_mapping.core import MappingCore, one_blas_thread
 
 
 def test_fused_esdf_matches_true_distance_near_seen_surfaces(room, view):
@@ -41,3 +42,9 @@ def test_bad_input_is_rejected_and_the_map_is_untouched(room, view, change, mess
         core.update(args["depth"], args["K"], args["T"], args["m"], stamp_ns=1)
     np.testing.assert_array_equal(core.map.hard, before[0])
     np.testing.assert_array_equal(core.map.last_seen, before[1])
+
+
+def test_the_core_runs_blas_on_one_thread_where_asked():
+    with one_blas_thread():
+        blas = [pool for pool in threadpool_info() if pool["user_api"] == "blas"]
+        assert blas and all(pool["num_threads"] == 1 for pool in blas)

@@ -8,12 +8,24 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from trustnav_mapping.config import MappingConfig
 from trustnav_mapping.esdf import LocalEsdf, signed_distance
 from trustnav_mapping.fusion import FusedMap
 from trustnav_mapping.observation import Observation, observe
 from trustnav_mapping.projection import Intrinsics
+
+
+def one_blas_thread() -> threadpool_limits:
+    """Limit BLAS to one thread (a context manager, or in force from the call on).
+
+    The core's matrix products are (N, 3) @ (3, 3): OpenBLAS spreads them over every core and
+    spends more time handing out the work than doing it. On dev-2c `trustnav bench mapping` took
+    41.9 ms of CPU per update with its default threads and 26.6 ms with one, and its wall time
+    dropped too (28.5 to 26.5 ms). The demo's supervisor sets OPENBLAS_NUM_THREADS=1 for every
+    service; this keeps the service and the bench so when they are started any other way."""
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 class MappingCore:

@@ -165,6 +165,10 @@ def observe(
     )
 
 
+#: the region rules run on a grid of at least this many image pixels per cell
+REGION_CELL_PX = 2
+
+
 def virtual_depth_ranges(
     config: MappingConfig,
     depth: np.ndarray,
@@ -176,27 +180,51 @@ def virtual_depth_ranges(
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """(start, end) float32 (h, w): the z-depths [m] between which each pixel's virtual points
     lie on the base grid (depth = subsample(image, base)); end None means far_m everywhere.
-    'border': virtual_start_depths. 'plane': floor_reflection_slabs where a glossy floor is
-    seen, else plane_slabs where a region's ring is one plane, else 'border'. T_world_camera: the
-    camera pose (None: no floor rule)."""
-    regions = unreliable_regions(unreliable, trusted, config.virtual_border_px)
+    'border': virtual_start_depths. 'plane': floor_slabs where a glossy floor is seen, else
+    plane_slabs where a region's ring is one plane, else 'border'. T_world_camera: the camera
+    pose (None: no floor rule).
+
+    The region rules (labels, rings, plane fits, the floor test) cost per pixel: at base 1 (a
+    320x240 frame) they were most of observe(). They run on a grid of REGION_CELL_PX image pixels
+    per cell, where a cell is unreliable when any of its pixels is (a thin region is not lost) and
+    trusted when the pixel it reads its depth from is; what they decide (a region's surface depth,
+    its plane, whether a pixel looks at the floor) is spread back over the base grid, and each
+    pixel's slab is then placed along its own ray."""
+    factor = max(1, REGION_CELL_PX // base)
+    cell_depth = subsample(depth, factor)
+    cell_unreliable = _block_any(unreliable, factor)
+    cell_trusted = subsample(trusted, factor)
+    regions = unreliable_regions(cell_unreliable, cell_trusted, config.virtual_border_px)
     start = virtual_start_depths(
-        depth,
-        unreliable,
-        trusted,
+        cell_depth,
+        cell_unreliable,
+        cell_trusted,
         config.near_m,
         config.virtual_margin_m,
         config.virtual_border_px,
         regions=regions,
     )
+
+    def spread(cells: np.ndarray) -> np.ndarray:
+        if factor == 1:
+            return cells
+        return np.repeat(np.repeat(cells, factor, axis=0), factor, axis=1)[
+            : depth.shape[0], : depth.shape[1]
+        ]
+
+    start = spread(start)
     if config.virtual_start != "plane" or regions.count == 0:
         return start, None
     rays = _GridRays(intrinsics, depth.shape, base)
-    slab_start, slab_end = plane_slabs(config, depth, rays, regions)
+    cell_rays = rays if factor == 1 else _GridRays(intrinsics, cell_depth.shape, base * factor)
+    planes = region_planes(config, cell_depth, cell_rays, regions)
+    slab_start, slab_end = plane_slabs(config, rays, spread(regions.labels), planes)
     if config.floor_z_m is not None and T_world_camera is not None:
-        floor_start, floor_end = floor_reflection_slabs(
-            config, depth, rays, np.asarray(T_world_camera), unreliable, trusted
+        T = np.asarray(T_world_camera)
+        on_floor = spread(
+            floor_reflection_pixels(config, cell_depth, cell_rays, T, cell_unreliable, cell_trusted)
         )
+        floor_start, floor_end = floor_slabs(config, rays, T, on_floor)
         on_floor = np.isfinite(floor_start)
         slab_start = np.where(on_floor, floor_start, slab_start)
         slab_end = np.where(on_floor, floor_end, slab_end)
@@ -205,41 +233,58 @@ def virtual_depth_ranges(
     return np.where(fitted, slab_start, start), end
 
 
-def floor_reflection_slabs(
+def _block_any(mask: np.ndarray, factor: int) -> np.ndarray:
+    """bool (ceil(h / f), ceil(w / f)): whether any pixel of each f x f block is set."""
+    if factor == 1:
+        return mask
+    h, w = mask.shape
+    padded = np.zeros((-(-h // factor) * factor, -(-w // factor) * factor), dtype=bool)
+    padded[:h, :w] = mask
+    blocks = padded.reshape(padded.shape[0] // factor, factor, padded.shape[1] // factor, factor)
+    return blocks.any(axis=(1, 3))
+
+
+def _floor_geometry(
+    config: MappingConfig, rays: _GridRays, T_world_camera: np.ndarray
+) -> tuple[np.float32, np.ndarray]:
+    """(height of the camera above the floor [m], rise (h, w): world z per metre of z-depth along
+    each pixel's ray). Separable: x depends on the column only, y on the row only (a ray per
+    pixel costs several times more)."""
+    height = np.float32(float(T_world_camera[2, 3]) - config.floor_z_m)
+    up = T_world_camera[2, :3].astype(np.float32)
+    rise = (rays.yn * up[1])[:, None] + (rays.xn * up[0])[None, :] + up[2]
+    return height, rise
+
+
+def floor_reflection_pixels(
     config: MappingConfig,
     depth: np.ndarray,
     rays: _GridRays,
     T_world_camera: np.ndarray,
     unreliable: np.ndarray,
     trusted: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(start, end) float32 (h, w) z-depths [m] of the floor slab for the unreliable pixels whose
-    ray reaches a glossy floor, NaN elsewhere.
+) -> np.ndarray:
+    """bool (h, w): the unreliable pixels that look at a glossy floor.
 
     Nothing real lies below the floor (world z = config.floor_z_m). An unreliable pixel that
     reads the floor itself or a point below it (a glossy floor reads one or the other: the
     surface, or the reflection of what stands on it) looked at the floor, so it gets the slab about
-    the floor (plane_margin_m above, plane_thickness_m below) instead of a wedge over the air in
-    front of it; but only where its image column's unreliable run ends, further up, at trusted
-    floor. In a column where the run continues into pixels that read above the floor (the upper
-    part of a pane standing on the glossy floor, seen through), the floor may have been seen
-    through that pane, and the pixel keeps its region's rule. The risk it takes: a transparent
-    object lower than the camera, on the floor, with floor visible behind it, is missed."""
-    start = np.full(depth.shape, np.nan, dtype=np.float32)
-    end = np.full(depth.shape, np.nan, dtype=np.float32)
-    height = np.float32(float(T_world_camera[2, 3]) - config.floor_z_m)  # above the floor [m]
+    the floor (floor_slabs) instead of a wedge of virtual obstacles over the air in front of it;
+    but only where its image column's unreliable run ends, further up, at trusted floor. In a
+    column where the run continues into pixels that read above the floor (the upper part of a
+    pane standing on the glossy floor, seen through), the floor may have been seen through that
+    pane, and the pixel keeps its region's rule. The risk it takes: a transparent object lower
+    than the camera, on the floor, with floor visible behind it, is missed."""
+    chosen = np.zeros(depth.shape, dtype=bool)
+    height, rise = _floor_geometry(config, rays, T_world_camera)
     if height <= config.near_m or not unreliable.any():
-        return start, end
+        return chosen
     h, w = depth.shape
-    # World z per metre of z-depth along each pixel's ray, separably: x depends on the column
-    # only, y on the row only (a ray per pixel costs several times more).
-    up = T_world_camera[2, :3].astype(np.float32)
-    rise = (rays.yn * up[1])[:, None] + (rays.xn * up[0])[None, :] + up[2]
     # Only rows with a descending ray can see the floor; a pixel above them reads no floor.
     descending = rise < -1e-3
     first = int(np.argmax(descending.any(axis=1)))
     if not descending[first].any():
-        return start, end
+        return chosen
     rise, d = rise[first:], depth[first:]
     with np.errstate(invalid="ignore"):
         drop = np.where(descending[first:], -rise, np.float32(np.nan))
@@ -253,10 +298,23 @@ def floor_reflection_slabs(
     above = np.vstack([np.full((1, w), -1), last[:-1]])
     ends_on_floor = (above >= 0) & floor[np.maximum(above, 0), np.arange(w)[None, :]]
     # Between that pixel and this one every pixel reads the floor, by construction.
-    rows, cols = np.nonzero(at_floor & ends_on_floor)
-    slope = drop[rows, cols]
-    start[rows + first, cols] = np.maximum((height - config.plane_margin_m) / slope, config.near_m)
-    end[rows + first, cols] = (height + config.plane_thickness_m) / slope
+    chosen[first:] = at_floor & ends_on_floor
+    return chosen
+
+
+def floor_slabs(
+    config: MappingConfig, rays: _GridRays, T_world_camera: np.ndarray, chosen: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(start, end) float32 (h, w) z-depths [m] of the floor slab (plane_margin_m above the floor
+    to plane_thickness_m below it) along the rays of the ``chosen`` pixels
+    (floor_reflection_pixels) that descend, NaN elsewhere."""
+    start = np.full(chosen.shape, np.nan, dtype=np.float32)
+    end = np.full(chosen.shape, np.nan, dtype=np.float32)
+    height, rise = _floor_geometry(config, rays, T_world_camera)
+    rows, cols = np.nonzero(chosen & (rise < -1e-3))
+    drop = -rise[rows, cols]
+    start[rows, cols] = np.maximum((height - config.plane_margin_m) / drop, config.near_m)
+    end[rows, cols] = (height + config.plane_thickness_m) / drop
     return start, end
 
 
@@ -305,45 +363,56 @@ def unreliable_regions(unreliable: np.ndarray, trusted: np.ndarray, border_px: i
     return Regions(labels, int(count), ring, around)
 
 
-def plane_slabs(
-    config: MappingConfig,
-    depth: np.ndarray,
-    rays: _GridRays,
-    regions: Regions,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(start, end) float32 (h, w) z-depths [m] of each region pixel's slab, NaN where none.
+Plane = tuple[np.ndarray, float]
 
-    A pane, a mirror, a glossy floor or a glare patch lies in the plane of the surface around it:
-    the wall that holds a window, the frame of a mirror, the floor itself. Where a region's ring
-    of trusted depth is one plane (fit_plane), the region's virtual points fill the slab from
-    plane_margin_m in front of that plane to plane_thickness_m behind it, measured along its
-    normal: bounded in space, so a glossy floor no longer fills the air above it and the space
-    behind a window is not walled off to far_m. rays: the pixels' camera-frame rays. Regions whose ring is not one plane, or pixels whose ray meets the plane
-    behind the camera or before near_m, get NaN (the caller keeps its other rule there)."""
-    start = np.full(depth.shape, np.nan, dtype=np.float32)
-    end = np.full(depth.shape, np.nan, dtype=np.float32)
+
+def region_planes(
+    config: MappingConfig, depth: np.ndarray, rays: _GridRays, regions: Regions
+) -> list[Plane | None]:
+    """The plane of each region's ring of trusted depth (fit_plane), by label (index 0 unused);
+    None where the ring is not one plane. rays: the pixels' camera-frame rays."""
     ring_rows, ring_cols = np.nonzero(regions.ring)
     ring_label = regions.around[ring_rows, ring_cols]
     ring_depth = depth[ring_rows, ring_cols].astype(np.float32)
     ring_points = rays(ring_rows, ring_cols) * ring_depth[:, None]
     tolerance = _surface_tolerance(config, ring_depth)
-    inside = np.flatnonzero(regions.labels)
-    inside_label = regions.labels.reshape(-1)[inside]
-    ring_groups = _groups(ring_label, regions.count)
-    inside_groups = _groups(inside_label, regions.count)
-    width = depth.shape[1]
-    for label in range(1, regions.count + 1):
-        members = ring_groups[label]
-        plane = fit_plane(
-            ring_points[members],
-            tolerance[members],
-            config.plane_min_inliers,
-            config.plane_min_spread_m,
+    planes: list[Plane | None] = [None]
+    for members in _groups(ring_label, regions.count)[1:]:
+        planes.append(
+            fit_plane(
+                ring_points[members],
+                tolerance[members],
+                config.plane_min_inliers,
+                config.plane_min_spread_m,
+            )
         )
+    return planes
+
+
+def plane_slabs(
+    config: MappingConfig, rays: _GridRays, labels: np.ndarray, planes: list[Plane | None]
+) -> tuple[np.ndarray, np.ndarray]:
+    """(start, end) float32 (h, w) z-depths [m] of each region pixel's slab, NaN where none.
+
+    A pane, a mirror, a glossy floor or a glare patch lies in the plane of the surface around it:
+    the wall that holds a window, the frame of a mirror, the floor itself. Where a region's ring
+    of trusted depth is one plane (region_planes), the region's virtual points fill the slab from
+    plane_margin_m in front of that plane to plane_thickness_m behind it, measured along its
+    normal: bounded in space, so a glossy floor no longer fills the air above it and the space
+    behind a window is not walled off to far_m. labels: each pixel's region (0: none); rays:
+    the pixels' camera-frame rays. Regions whose ring is not one plane, or pixels whose ray meets
+    the plane behind the camera or before near_m, get NaN (the caller keeps its other rule)."""
+    start = np.full(labels.shape, np.nan, dtype=np.float32)
+    end = np.full(labels.shape, np.nan, dtype=np.float32)
+    flat = labels.reshape(-1)
+    inside = np.flatnonzero(flat)
+    groups = _groups(flat[inside], len(planes) - 1)
+    width = labels.shape[1]
+    for label, plane in enumerate(planes):
         if plane is None:
             continue
         normal, offset = plane
-        pixel = inside[inside_groups[label]]
+        pixel = inside[groups[label]]
         # d(normal distance)/d(z-depth) along each pixel's ray, < 0 towards the plane
         slope = rays(*np.divmod(pixel, width)) @ normal
         with np.errstate(divide="ignore", invalid="ignore"):
