@@ -5,6 +5,7 @@ import time
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 from trustnav.recording.foxglove_view import esdf_obstacle_points, reliability_colours, views
 from trustnav.recording.mcapfile import McapRecorder, read, recover
@@ -38,6 +39,36 @@ def test_recording_reads_back_with_the_mcap_reader(tmp_path):
     assert len(frames) == 3
     decoded = codec.decode(frames[0].data, RgbdFrame)
     assert frames[0].publish_time == decoded.stamp_ns
+
+
+def test_the_foxglove_channels_decode_with_the_schemas_in_the_file(tmp_path):
+    """What Foxglove or Lichtblick does on opening the file: decode each Foxglove channel with the
+    protobuf schema foxglove-sdk wrote into it (its Python SDK writes MCAP but reads none, so the
+    MCAP project's protobuf decoder stands in for the viewers)."""
+    path = tmp_path / "flight.mcap"
+    _record_all(path).close()
+    with open(path, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        channels = reader.get_summary().channels.values()
+        proto = sorted({c.topic for c in channels if c.message_encoding == "protobuf"})
+        decoded = {}
+        for schema, channel, _, message in reader.iter_decoded_messages(topics=proto):
+            decoded.setdefault(channel.topic, (schema.name, message))
+    assert set(decoded) == set(proto)
+    frame = RgbdFrame.example()
+    name, image = decoded["/uav1/camera/image"]
+    assert name == "foxglove.RawImage" and image.encoding == "rgb8"
+    h, w = frame.rgb.shape[:2]
+    assert (image.height, image.width, len(image.data)) == (h, w, h * w * 3)
+    name, depth = decoded["/uav1/camera/depth"]
+    assert depth.encoding == "32FC1" and len(depth.data) == h * w * 4
+    name, transforms = decoded["/tf"]
+    assert name == "foxglove.FrameTransforms" and transforms.transforms[0].parent_frame_id == "world"
+    name, cloud = decoded["/uav1/mapping/obstacles"]
+    assert name == "foxglove.PointCloud" and len(cloud.data) == cloud.point_stride * len(
+        esdf_obstacle_points(EsdfMap.example())
+    )
+    assert decoded["/uav1/planner/trajectories"][0] == "foxglove.SceneUpdate"
 
 
 def test_invalid_payloads_are_counted_not_written(tmp_path):
