@@ -63,7 +63,9 @@ def test_the_foxglove_channels_decode_with_the_schemas_in_the_file(tmp_path):
     name, depth = decoded["/uav1/camera/depth"]
     assert depth.encoding == "32FC1" and len(depth.data) == h * w * 4
     name, transforms = decoded["/tf"]
-    assert name == "foxglove.FrameTransforms" and transforms.transforms[0].parent_frame_id == "world"
+    assert (
+        name == "foxglove.FrameTransforms" and transforms.transforms[0].parent_frame_id == "world"
+    )
     name, cloud = decoded["/uav1/mapping/obstacles"]
     assert name == "foxglove.PointCloud" and len(cloud.data) == cloud.point_stride * len(
         esdf_obstacle_points(EsdfMap.example())
