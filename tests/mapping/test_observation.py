@@ -312,3 +312,18 @@ def test_a_pane_standing_on_a_glossy_floor_keeps_its_wedge():
     assert points[in_pane, 2].max() > 0.8
     beside = strip & (((column >= 8) & (column < 26)) | (column >= 38))
     assert points[beside, 2].max() <= config.plane_margin_m + 1e-3
+
+
+def test_a_one_pixel_region_keeps_its_surface_on_the_region_grid():
+    # A 1-pixel-wide unreliable column (a pane's edge, a glare streak) on a wall 2 m away, at 64x48
+    # where the region rules run on two-pixel cells: an even column is not a cell's depth pixel,
+    # and it must still be a region held by the wall, not a ray from near_m.
+    depth = np.full((48, 64), 2.0, dtype=np.float32)
+    for column in (30, 31):
+        unreliable = np.zeros(depth.shape, dtype=bool)
+        unreliable[10:30, column] = True
+        config = MappingConfig(virtual_start="border")
+        start, _ = virtual_depth_ranges(
+            config, depth, intrinsics_for(64, 48), 1, unreliable, ~unreliable
+        )
+        assert np.allclose(start[unreliable], 2.0 - config.virtual_margin_m)

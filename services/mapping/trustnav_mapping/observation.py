@@ -185,11 +185,11 @@ def virtual_depth_ranges(
     pose (None: no floor rule).
 
     The region rules (labels, rings, plane fits, the floor test) cost per pixel: at base 1 (a
-    320x240 frame) they were most of observe(). They run on a grid of REGION_CELL_PX image pixels
-    per cell, where a cell is unreliable when any of its pixels is (a thin region is not lost) and
-    trusted when the pixel it reads its depth from is; what they decide (a region's surface depth,
-    its plane, whether a pixel looks at the floor) is spread back over the base grid, and each
-    pixel's slab is then placed along its own ray."""
+    320x240 frame) they were a large part of observe(). They run on a grid of REGION_CELL_PX
+    image pixels per cell, where a cell is unreliable when any of its pixels is (a thin region
+    is not lost) and trusted when the pixel it reads its depth from is; what they decide (a
+    region's surface depth, its plane, whether a pixel looks at the floor) is spread back over
+    the base grid, and each pixel's slab is then placed along its own ray."""
     factor = max(1, REGION_CELL_PX // base)
     cell_depth = subsample(depth, factor)
     cell_unreliable = _block_any(unreliable, factor)
