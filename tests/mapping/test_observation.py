@@ -208,9 +208,10 @@ def _floor_view(w: int = 64, h: int = 48):
     return depth, m, K, normal
 
 
-def test_a_glossy_floor_patch_stays_on_the_floor():
+@pytest.mark.parametrize("cell_px", [1, 2])
+def test_a_glossy_floor_patch_stays_on_the_floor(cell_px):
     depth, m, K, normal = _floor_view()
-    config = MappingConfig()
+    config = MappingConfig(region_cell_px=cell_px)  # 2: each pixel's slab along its own ray
     obs = observe(config, depth, K, np.eye(4), m)
     height = obs.virtual_hard.astype(np.float64) @ normal + 1.2  # above the floor [m]
     assert len(height) and height.max() <= config.plane_margin_m + 0.02
@@ -316,13 +317,13 @@ def test_a_pane_standing_on_a_glossy_floor_keeps_its_wedge():
 
 def test_a_one_pixel_region_keeps_its_surface_on_the_region_grid():
     # A 1-pixel-wide unreliable column (a pane's edge, a glare streak) on a wall 2 m away, at 64x48
-    # where the region rules run on two-pixel cells: an even column is not a cell's depth pixel,
-    # and it must still be a region held by the wall, not a ray from near_m.
+    # with the region rules on two-pixel cells: an even column is not a cell's depth pixel, and
+    # it must still be a region held by the wall, not a ray from near_m.
     depth = np.full((48, 64), 2.0, dtype=np.float32)
     for column in (30, 31):
         unreliable = np.zeros(depth.shape, dtype=bool)
         unreliable[10:30, column] = True
-        config = MappingConfig(virtual_start="border")
+        config = MappingConfig(virtual_start="border", region_cell_px=2)
         start, _ = virtual_depth_ranges(
             config, depth, intrinsics_for(64, 48), 1, unreliable, ~unreliable
         )

@@ -94,6 +94,15 @@ class MappingConfig(BaseModel):
         "which then gets a slab instead of a wedge of virtual obstacles over it. None: no "
         "floor rule [m]",
     )
+    region_cell_px: int = Field(
+        1,
+        ge=1,
+        le=8,
+        description="'border' and 'plane': the region rules run on cells this many image pixels "
+        "wide (where the base grid is finer). 2 halves their cost at 320x240 (observe 1.3-1.8 ms "
+        "faster on demo frames), but its cells grow the unreliable regions by up to a pixel: four "
+        "mirror_corridor flights took 62-92 s with it, four without it 47-72 s (session 8)",
+    )
     plane_tolerance_m: float = Field(
         0.03,
         gt=0.0,

@@ -165,10 +165,6 @@ def observe(
     )
 
 
-#: the region rules run on a grid of at least this many image pixels per cell
-REGION_CELL_PX = 2
-
-
 def virtual_depth_ranges(
     config: MappingConfig,
     depth: np.ndarray,
@@ -184,13 +180,13 @@ def virtual_depth_ranges(
     plane_slabs where a region's ring is one plane, else 'border'. T_world_camera: the camera
     pose (None: no floor rule).
 
-    The region rules (labels, rings, plane fits, the floor test) cost per pixel: at base 1 (a
-    320x240 frame) they were a large part of observe(). They run on a grid of REGION_CELL_PX
-    image pixels per cell, where a cell is unreliable when any of its pixels is (a thin region
-    is not lost) and trusted when the pixel it reads its depth from is; what they decide (a
-    region's surface depth, its plane, whether a pixel looks at the floor) is spread back over
-    the base grid, and each pixel's slab is then placed along its own ray."""
-    factor = max(1, REGION_CELL_PX // base)
+    The region rules (labels, rings, plane fits, the floor test) decide what each region is (its
+    surface depth, its plane, whether a pixel looks at the floor); each pixel's slab is then
+    placed along its own ray. With config.region_cell_px above the base grid's pixel size they
+    run on cells that many image pixels wide, a cell unreliable when any of its pixels is (a
+    thin region is not lost) and trusted when the pixel it reads its depth from is, and their
+    decisions are spread back over the base grid."""
+    factor = max(1, config.region_cell_px // base)
     cell_depth = subsample(depth, factor)
     cell_unreliable = _block_any(unreliable, factor)
     cell_trusted = subsample(trusted, factor)
