@@ -212,7 +212,7 @@ def virtual_depth_ranges(
     if config.virtual_start != "plane" or regions.count == 0:
         return start, None
     rays = _GridRays(intrinsics, depth.shape, base)
-    cell_rays = rays if factor == 1 else _GridRays(intrinsics, cell_depth.shape, base * factor)
+    cell_rays = rays.subsample(factor)
     planes = region_planes(config, cell_depth, cell_rays, regions)
     slab_start, slab_end = plane_slabs(config, rays, spread(regions.labels), planes)
     if config.floor_z_m is not None and T_world_camera is not None:
@@ -319,6 +319,15 @@ class _GridRays:
 
     def __init__(self, intrinsics: Intrinsics, grid_shape: tuple[int, int], base: int) -> None:
         self.xn, self.yn = grid_coordinates(intrinsics, grid_shape, base)
+
+    def subsample(self, factor: int) -> _GridRays:
+        """The rays of the pixels subsample(grid, factor) keeps."""
+        if factor == 1:
+            return self
+        rays = object.__new__(_GridRays)
+        o = factor // 2
+        rays.xn, rays.yn = self.xn[o::factor], self.yn[o::factor]
+        return rays
 
     def __call__(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         rays = np.ones((len(rows), 3), dtype=np.float32)
