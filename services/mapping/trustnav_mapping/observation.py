@@ -211,16 +211,22 @@ def virtual_depth_ranges(
     start = spread(start)
     if config.virtual_start != "plane" or regions.count == 0:
         return start, None
-    rays = _GridRays(intrinsics, depth.shape, base)
-    cell_rays = rays.subsample(factor)
-    planes = region_planes(config, cell_depth, cell_rays, regions)
+    rays = _GridRays.of_grid(intrinsics, depth.shape, base)
+    planes = region_planes(config, cell_depth, rays.subsample(factor), regions)
     slab_start, slab_end = plane_slabs(config, rays, spread(regions.labels), planes)
     if config.floor_z_m is not None and T_world_camera is not None:
-        T = np.asarray(T_world_camera)
+        height, rise = _floor_geometry(config, rays, np.asarray(T_world_camera))
         on_floor = spread(
-            floor_reflection_pixels(config, cell_depth, cell_rays, T, cell_unreliable, cell_trusted)
+            floor_reflection_pixels(
+                config,
+                cell_depth,
+                height,
+                subsample(rise, factor),  # the cells' rays are those of the pixels they keep
+                cell_unreliable,
+                cell_trusted,
+            )
         )
-        floor_start, floor_end = floor_slabs(config, rays, T, on_floor)
+        floor_start, floor_end = floor_slabs(config, height, rise, on_floor)
         on_floor = np.isfinite(floor_start)
         slab_start = np.where(on_floor, floor_start, slab_start)
         slab_end = np.where(on_floor, floor_end, slab_end)
@@ -255,12 +261,13 @@ def _floor_geometry(
 def floor_reflection_pixels(
     config: MappingConfig,
     depth: np.ndarray,
-    rays: _GridRays,
-    T_world_camera: np.ndarray,
+    height: np.float32,
+    rise: np.ndarray,
     unreliable: np.ndarray,
     trusted: np.ndarray,
 ) -> np.ndarray:
-    """bool (h, w): the unreliable pixels that look at a glossy floor.
+    """bool (h, w): the unreliable pixels that look at a glossy floor. height, rise: the camera's
+    height above the floor and each pixel's ray's rise (_floor_geometry).
 
     Nothing real lies below the floor (world z = config.floor_z_m). An unreliable pixel that
     reads the floor itself or a point below it (a glossy floor reads one or the other: the
@@ -272,7 +279,6 @@ def floor_reflection_pixels(
     pane, and the pixel keeps its region's rule. The risk it takes: a transparent object lower
     than the camera, on the floor, with floor visible behind it, is missed."""
     chosen = np.zeros(depth.shape, dtype=bool)
-    height, rise = _floor_geometry(config, rays, T_world_camera)
     if height <= config.near_m or not unreliable.any():
         return chosen
     h, w = depth.shape
@@ -299,14 +305,13 @@ def floor_reflection_pixels(
 
 
 def floor_slabs(
-    config: MappingConfig, rays: _GridRays, T_world_camera: np.ndarray, chosen: np.ndarray
+    config: MappingConfig, height: np.float32, rise: np.ndarray, chosen: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """(start, end) float32 (h, w) z-depths [m] of the floor slab (plane_margin_m above the floor
     to plane_thickness_m below it) along the rays of the ``chosen`` pixels
-    (floor_reflection_pixels) that descend, NaN elsewhere."""
+    (floor_reflection_pixels) that descend, NaN elsewhere; height, rise: _floor_geometry."""
     start = np.full(chosen.shape, np.nan, dtype=np.float32)
     end = np.full(chosen.shape, np.nan, dtype=np.float32)
-    height, rise = _floor_geometry(config, rays, T_world_camera)
     rows, cols = np.nonzero(chosen & (rise < -1e-3))
     drop = -rise[rows, cols]
     start[rows, cols] = np.maximum((height - config.plane_margin_m) / drop, config.near_m)
@@ -314,20 +319,25 @@ def floor_slabs(
     return start, end
 
 
+@dataclass(frozen=True)
 class _GridRays:
-    """Camera-frame rays (z = 1) of the pixels of a grid (grid_coordinates), by row and column."""
+    """Camera-frame rays (z = 1) of the pixels of a grid, by column (xn = x / z) and row
+    (yn = y / z)."""
 
-    def __init__(self, intrinsics: Intrinsics, grid_shape: tuple[int, int], base: int) -> None:
-        self.xn, self.yn = grid_coordinates(intrinsics, grid_shape, base)
+    xn: np.ndarray
+    yn: np.ndarray
+
+    @classmethod
+    def of_grid(cls, intrinsics: Intrinsics, grid_shape: tuple[int, int], base: int) -> _GridRays:
+        """The rays of the grid subsample(image, base) keeps (grid_coordinates)."""
+        return cls(*grid_coordinates(intrinsics, grid_shape, base))
 
     def subsample(self, factor: int) -> _GridRays:
         """The rays of the pixels subsample(grid, factor) keeps."""
         if factor == 1:
             return self
-        rays = object.__new__(_GridRays)
         o = factor // 2
-        rays.xn, rays.yn = self.xn[o::factor], self.yn[o::factor]
-        return rays
+        return _GridRays(self.xn[o::factor], self.yn[o::factor])
 
     def __call__(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         rays = np.ones((len(rows), 3), dtype=np.float32)
