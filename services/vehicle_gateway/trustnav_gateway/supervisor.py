@@ -219,6 +219,10 @@ class _Blocked:
     last_ns: int
     looking: bool = False
 
+    def current(self, now_ns: int) -> bool:
+        """Whether refusals still come (the newest within LOOK_MEMORY_S)."""
+        return (now_ns - self.last_ns) * 1e-9 <= LOOK_MEMORY_S
+
 
 @dataclass
 class Supervisor:
@@ -350,7 +354,7 @@ class Supervisor:
         self.counters["plans_refused_occupied"] += 1
         where, point = hit
         blocked = self._blocked
-        if blocked is None or (now_ns - blocked.last_ns) * 1e-9 > LOOK_MEMORY_S:
+        if blocked is None or not blocked.current(now_ns):
             self._blocked = _Blocked(point, now_ns, now_ns)
         else:
             blocked.position, blocked.last_ns = point, now_ns
@@ -526,9 +530,9 @@ class Supervisor:
         were blocked and sweeping about it; None (keep the heading) when looking is off, the
         refusals stopped, or the place lies (about) straight above or below."""
         blocked = self._blocked
-        if not self.config.look_when_blocked or blocked is None or self._commanded_hold:
+        if not self.config.look_when_blocked or self._commanded_hold:
             return None
-        if (now_ns - blocked.last_ns) * 1e-9 > LOOK_MEMORY_S:
+        if blocked is None or not blocked.current(now_ns):
             return None
         dx, dy = (blocked.position - np.asarray(position, dtype=np.float64))[:2]
         if math.hypot(dx, dy) < LOOK_MIN_DISTANCE_M:
