@@ -53,6 +53,16 @@ def generate(
             min=0,
         ),
     ] = 0,
+    glass_rooms: Annotated[
+        float,
+        typer.Option(
+            "--glass-rooms",
+            help="0..1: chance of each of up to two glass-walled rooms per generated scene "
+            "(views from inside look out through glass on every side)",
+            min=0.0,
+            max=1.0,
+        ),
+    ] = 0.0,
     width: Annotated[int, typer.Option("--width", help="image width [px]", min=16)] = 320,
     height: Annotated[int, typer.Option("--height", help="image height [px]", min=16)] = 240,
     split: Annotated[
@@ -90,6 +100,7 @@ def generate(
 
     from trustnav_schemas.dataset import DatasetError
     from trustnav_sim.dataset import DatasetConfig, generate_dataset
+    from trustnav_sim.scene import SceneConfig
 
     _configure_logging()
     try:
@@ -108,6 +119,7 @@ def generate(
             width=width,
             height=height,
             compress=compress,
+            scene=SceneConfig(glass_room_p=glass_rooms),
         )
     except ValueError as error:
         raise typer.BadParameter(str(error)) from None

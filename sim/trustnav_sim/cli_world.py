@@ -38,6 +38,9 @@ def scene_command(
     hazard_density: float | None = typer.Option(
         None, help="0..1: how many glass panes, mirrors, glossy zones, windows, skylights."
     ),
+    glass_rooms: float | None = typer.Option(
+        None, help="0..1: chance of each of up to two glass-walled rooms (default 0)."
+    ),
     shelf_rows: int | None = typer.Option(None, help="Number of shelf rows (fixed)."),
     length: float | None = typer.Option(None, help="Warehouse length along x [m] (fixed)."),
     width: float | None = typer.Option(None, help="Warehouse width along y [m] (fixed)."),
@@ -51,6 +54,8 @@ def scene_command(
         knobs["clutter"] = clutter
     if hazard_density is not None:
         knobs["hazard_density"] = hazard_density
+    if glass_rooms is not None:
+        knobs["glass_room_p"] = glass_rooms
     for name, value in (
         ("shelf_rows", shelf_rows),
         ("length_m", length),

@@ -146,6 +146,9 @@ class SceneConfig(_Strict):
     clutter: float = Field(default=0.6, ge=0.0, le=1.0)
     #: 0..1: how many glass partitions, mirrors, glossy zones, windows and skylights.
     hazard_density: float = Field(default=0.6, ge=0.0, le=1.0)
+    #: 0..1: chance of each of up to two glass rooms (an office walled in glass panes, with a
+    #: doorway) on the open floor. 0, the default, draws nothing: older seeds keep their scenes.
+    glass_room_p: float = Field(default=0.0, ge=0.0, le=1.0)
     pillar_spacing_m: float = Field(default=6.0, gt=1.0)
     lamp_spacing_m: float = Field(default=5.0, gt=1.0)
     lamp_intensity: float = Field(default=7.0, ge=0.0)
@@ -228,6 +231,63 @@ def _shelf_unit(
             x += w + 0.05
 
 
+def _glass_room(b: _Builder, place, hall_height: float, open_width: float) -> None:
+    """A room walled in floor-to-head glass panes between thin posts, on the open floor.
+
+    One wall has a doorway: an open gap, or a closed glass door under a solid transom. Inside,
+    often a desk. ``place(sx, sy)`` reserves a free rectangle and returns its centre (or None)."""
+    sx = b.uniform((3.5, 6.0))
+    sy = b.uniform((3.0, max(3.0, min(6.0, open_width - 0.9))))
+    spot = place(sx, sy)
+    if spot is None:
+        return
+    cx, cy = spot
+    pane_h = b.uniform((2.2, min(3.0, hall_height - 0.5)))
+    door_wall = int(b.rng.integers(0, 4))
+    door_open = bool(b.rng.random() < 0.6)
+    post = 0.06
+    # Walls as (start, end) corner pairs, anticlockwise: south, east, north, west.
+    corners = [
+        (cx - sx / 2, cy - sy / 2),
+        (cx + sx / 2, cy - sy / 2),
+        (cx + sx / 2, cy + sy / 2),
+        (cx - sx / 2, cy + sy / 2),
+    ]
+    for k in range(4):
+        (x0, y0), (x1, y1) = corners[k], corners[(k + 1) % 4]
+        along_x = abs(y1 - y0) < 1e-9
+        length = abs(x1 - x0) if along_x else abs(y1 - y0)
+        lo = min(x0, x1) if along_x else min(y0, y1)
+        fixed = y0 if along_x else x0
+        spans = [(lo, lo + length)]
+        if k == door_wall:
+            door_w = b.uniform((1.0, 1.4)) if door_open else 0.95
+            at = lo + b.uniform((0.4 + door_w / 2, length - 0.4 - door_w / 2))
+            spans = [(lo, at - door_w / 2), (at + door_w / 2, lo + length)]
+            door = (at, fixed) if along_x else (fixed, at)
+            thin = (door_w, 0.12) if along_x else (0.12, door_w)
+            b.box((door[0], door[1], (2.1 + pane_h) / 2), (*thin, pane_h - 2.1), Material.DIFFUSE)
+            if not door_open:
+                leaf = (door_w - 0.04, 0.02) if along_x else (0.02, door_w - 0.04)
+                b.box((door[0], door[1], 1.05), (*leaf, 2.1), Material.GLASS)
+        for a, c in spans:
+            panes = max(1, round((c - a) / b.uniform((1.0, 1.6))))
+            pane_w = (c - a) / panes
+            for i in range(panes):
+                t = a + (i + 0.5) * pane_w
+                centre = (t, fixed) if along_x else (fixed, t)
+                size = (pane_w - post, 0.02, pane_h) if along_x else (0.02, pane_w - post, pane_h)
+                b.box((centre[0], centre[1], pane_h / 2), size, Material.GLASS)
+            for i in range(panes + 1):
+                t = a + i * pane_w
+                centre = (t, fixed) if along_x else (fixed, t)
+                b.box((centre[0], centre[1], pane_h / 2), (post, post, pane_h), Material.DIFFUSE)
+    if b.rng.random() < 0.7:
+        w, d = min(b.uniform((1.2, 2.2)), sx - 1.4), b.uniform((0.7, 1.0))
+        shift = (b.uniform((-0.4, 0.4)) * (sx - w) / 2, b.uniform((-0.4, 0.4)) * (sy - d) / 2)
+        b.box((cx + shift[0], cy + shift[1], 0.38), (w, d, 0.76), Material.DIFFUSE)
+
+
 def _free(
     rect: tuple[float, float, float, float], taken: list[tuple[float, float, float, float]]
 ) -> bool:
@@ -274,14 +334,6 @@ def generate_scene(seed: int, config: SceneConfig | None = None) -> Scene:
     )
     open_lo, open_hi = (0.6, shelf_edge - 0.6) if shelves_high else (shelf_edge + 0.6, width - 0.6)
 
-    # Pillars on a grid over the open floor.
-    nx = max(1, int(length // cfg.pillar_spacing_m))
-    for i in range(1, nx + 1):
-        px = i * length / (nx + 1)
-        py = (open_lo + open_hi) / 2 + b.uniform((-0.5, 0.5))
-        b.box((px, py, height / 2), (0.4, 0.4, height), Material.DIFFUSE)
-        taken.append((px - 0.5, py - 0.5, px + 0.5, py + 0.5))
-
     def place(sx: float, sy: float, tries: int = 30) -> tuple[float, float] | None:
         for _ in range(tries):
             cx = b.uniform((1.0 + sx / 2, length - 1.0 - sx / 2))
@@ -291,6 +343,27 @@ def generate_scene(seed: int, config: SceneConfig | None = None) -> Scene:
                 taken.append(rect)
                 return cx, cy
         return None
+
+    # Glass rooms before the pillars, while the open floor is empty (a pillar is left out where
+    # a room stands). Views from inside look out through panes on every side: the hardest case
+    # for the reliability student.
+    rooms: list[tuple[float, float, float, float]] = []
+    if cfg.glass_room_p > 0:
+        for _ in range(2):
+            if rng.random() < cfg.glass_room_p:
+                before = len(taken)
+                _glass_room(b, place, height, open_hi - open_lo)
+                rooms.extend(taken[before:])
+
+    # Pillars on a grid over the open floor, except inside a glass room.
+    nx = max(1, int(length // cfg.pillar_spacing_m))
+    for i in range(1, nx + 1):
+        px = i * length / (nx + 1)
+        py = (open_lo + open_hi) / 2 + b.uniform((-0.5, 0.5))
+        if not _free((px - 0.2, py - 0.2, px + 0.2, py + 0.2), rooms):
+            continue
+        b.box((px, py, height / 2), (0.4, 0.4, height), Material.DIFFUSE)
+        taken.append((px - 0.5, py - 0.5, px + 0.5, py + 0.5))
 
     # Glass partitions: a line of panes between thin posts, sometimes across the open floor.
     for _ in range(1 + round(hz * 3)):

@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from trustnav_sim.materials import MATERIAL_IDS, MATERIAL_NAMES, Material
@@ -150,3 +151,65 @@ def test_material_tables_agree():
     assert len(set(MATERIAL_IDS.values())) == len(MATERIAL_IDS)
     for m, i in MATERIAL_IDS.items():
         assert MATERIAL_NAMES[i] == m.value
+
+
+def test_glass_rooms_are_off_by_default_and_walled_in_glass_when_on():
+    plain = generate_scene(7)
+    assert generate_scene(7, SceneConfig(glass_room_p=0.0)) == plain
+    with_rooms = generate_scene(7, SceneConfig(glass_room_p=1.0))
+    glass = [b for b in with_rooms.boxes if b.material is Material.GLASS]
+    assert len(glass) >= len([b for b in plain.boxes if b.material is Material.GLASS]) + 8
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_glass_room_closes_every_wall_but_its_doorway(seed):
+    from trustnav_sim.scene import _Builder, _glass_room
+
+    spots = []
+
+    def place(sx, sy):
+        spots.append((sx, sy))
+        return 10.0, 10.0
+
+    builder = _Builder(np.random.default_rng(seed))
+    _glass_room(builder, place, hall_height=5.0, open_width=8.0)
+    ((sx, sy),) = spots
+    # Walk each wall at head height (1.5 m) in 1 cm steps: a point is closed when a pane, a post or
+    # a glass door leaf covers it. Exactly one wall has a doorway, an opening 0.9-1.4 m wide
+    # (open) or covered only by the glass door (closed).
+    open_lengths = []
+    for wall_y in (10.0 - sy / 2, 10.0 + sy / 2):
+        xs = np.arange(10.0 - sx / 2 + 0.04, 10.0 + sx / 2 - 0.04, 0.01)
+        open_lengths.append(_gap(builder.boxes, xs, wall_y, along_x=True))
+    for wall_x in (10.0 - sx / 2, 10.0 + sx / 2):
+        ys = np.arange(10.0 - sy / 2 + 0.04, 10.0 + sy / 2 - 0.04, 0.01)
+        open_lengths.append(_gap(builder.boxes, ys, wall_x, along_x=False))
+    door_leaves = sum(
+        b.material is Material.GLASS and b.size[2] == pytest.approx(2.1) for b in builder.boxes
+    )
+    walls_with_a_gap = [g for g in open_lengths if g > 0]
+    if door_leaves:
+        assert walls_with_a_gap == [], open_lengths
+    else:
+        assert len(walls_with_a_gap) == 1 and 0.9 <= walls_with_a_gap[0] <= 1.45, open_lengths
+    panes = [b for b in builder.boxes if b.material is Material.GLASS and b.size[2] > 2.15]
+    assert all(b.size[2] >= 2.2 - 1e-6 for b in panes)
+
+
+def _gap(boxes, positions, fixed: float, along_x: bool) -> float:
+    """Length [m] of the wall line not covered by any box at 1.5 m height."""
+    covered = np.zeros(len(positions), dtype=bool)
+    for b in boxes:
+        if b.material is Material.DIFFUSE and b.size[2] < 2.0 and b.center[2] < 1.0:
+            continue  # the desk
+        (cx, cy, cz), (wx, wy, wz) = b.center, b.size
+        if not cz - wz / 2 <= 1.5 <= cz + wz / 2:
+            continue
+        lo_a, hi_a, lo_f, hi_f = (
+            (cx - wx / 2, cx + wx / 2, cy - wy / 2, cy + wy / 2)
+            if along_x
+            else (cy - wy / 2, cy + wy / 2, cx - wx / 2, cx + wx / 2)
+        )
+        if lo_f - 1e-6 <= fixed <= hi_f + 1e-6:
+            covered |= (positions >= lo_a - 1e-6) & (positions <= hi_a + 1e-6)
+    return float((~covered).sum() * 0.01)
