@@ -246,19 +246,16 @@ def _glass_room(b: _Builder, place, hall_height: float, open_width: float) -> No
     door_wall = int(b.rng.integers(0, 4))
     door_open = bool(b.rng.random() < 0.6)
     post = 0.06
-    # Walls as (start, end) corner pairs, anticlockwise: south, east, north, west.
-    corners = [
-        (cx - sx / 2, cy - sy / 2),
-        (cx + sx / 2, cy - sy / 2),
-        (cx + sx / 2, cy + sy / 2),
-        (cx - sx / 2, cy + sy / 2),
+    # Each wall: whether it runs along x, its fixed coordinate, where it starts, how long it is;
+    # south, east, north, west.
+    x0, y0 = cx - sx / 2, cy - sy / 2
+    walls = [
+        (True, y0, x0, sx),
+        (False, x0 + sx, y0, sy),
+        (True, y0 + sy, x0, sx),
+        (False, x0, y0, sy),
     ]
-    for k in range(4):
-        (x0, y0), (x1, y1) = corners[k], corners[(k + 1) % 4]
-        along_x = abs(y1 - y0) < 1e-9
-        length = abs(x1 - x0) if along_x else abs(y1 - y0)
-        lo = min(x0, x1) if along_x else min(y0, y1)
-        fixed = y0 if along_x else x0
+    for k, (along_x, fixed, lo, length) in enumerate(walls):
         spans = [(lo, lo + length)]
         if k == door_wall:
             door_w = b.uniform((1.0, 1.4)) if door_open else 0.95

@@ -192,8 +192,11 @@ def test_a_glass_room_closes_every_wall_but_its_doorway(seed):
         assert walls_with_a_gap == [], open_lengths
     else:
         assert len(walls_with_a_gap) == 1 and 0.9 <= walls_with_a_gap[0] <= 1.45, open_lengths
-    panes = [b for b in builder.boxes if b.material is Material.GLASS and b.size[2] > 2.15]
-    assert all(b.size[2] >= 2.2 - 1e-6 for b in panes)
+    # Every pane but a door leaf reaches above head height.
+    panes = [
+        b for b in builder.boxes if b.material is Material.GLASS and b.size[2] != pytest.approx(2.1)
+    ]
+    assert panes and all(b.size[2] >= 2.2 - 1e-6 for b in panes)
 
 
 def _gap(boxes, positions, fixed: float, along_x: bool) -> float:
