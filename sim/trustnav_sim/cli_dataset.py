@@ -19,7 +19,7 @@ logger = logging.getLogger(__name__)
 
 dataset_app = typer.Typer(
     name="dataset",
-    help="Training datasets from the simulated warehouse: generate, inspect, preview.",
+    help="Training datasets from the simulated warehouse: generate, merge, inspect, preview.",
     no_args_is_help=True,
 )
 
@@ -155,13 +155,36 @@ def generate(
             console.print(f"[red]error:[/red] {error}")
             raise typer.Exit(2) from None
     counts = manifest["counts"]
-    if as_json:
-        typer.echo(json.dumps(counts))
-    else:
-        split_text = ", ".join(f"{k} {v['samples']}" for k, v in counts["per_split"].items())
-        console.print(
-            f"{out}: {counts['samples']} samples in {counts['scenes']} scenes ({split_text}); dropped {counts['dropped']}"
-        )
+    _report_counts(out, counts, as_json, f"; dropped {counts['dropped']}")
+
+
+@dataset_app.command("merge")
+def merge(
+    out: Annotated[Path, typer.Option("--out", help="dataset directory to create (new or empty)")],
+    sources: Annotated[
+        list[Path], typer.Argument(help="two or more dataset directories to combine")
+    ],
+    as_json: Annotated[
+        bool, typer.Option("--json", help="print the merged counts as one JSON object")
+    ] = False,
+) -> None:
+    """Combine datasets into one by symbolic links (no copy), e.g. to train on several at once.
+
+    Every shard keeps its split, size and sha256, so `dataset info` and the trainers verify the
+    linked files as usual. The sources must share resolution, horizon and waypoint spacing, and no
+    scene may be in two of them. Keep the sources in place: the links point at them.
+
+    Example: trustnav dataset merge --out data/mixed data/ds3 data/ds4"""
+    from trustnav_schemas.dataset import DatasetError
+    from trustnav_sim.dataset import merge_datasets
+
+    _configure_logging()
+    try:
+        manifest = merge_datasets(out, list(sources))
+    except DatasetError as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(2) from None
+    _report_counts(out, manifest["counts"], as_json, f" from {len(sources)} datasets")
 
 
 @dataset_app.command("info")
@@ -296,6 +319,17 @@ def bench_dataset(
         typer.echo(
             f"{samples} samples in {elapsed:.1f} s: {result['samples_per_s']:.2f} samples/s ({workers} workers, {width}x{height})"
         )
+
+
+def _report_counts(out: Path, counts: dict, as_json: bool, tail: str) -> None:
+    """Print a manifest's counts: one JSON object, or a line per dataset ending in ``tail``."""
+    if as_json:
+        typer.echo(json.dumps(counts))
+        return
+    split_text = ", ".join(f"{k} {v['samples']}" for k, v in counts["per_split"].items())
+    typer.echo(
+        f"{out}: {counts['samples']} samples in {counts['scenes']} scenes ({split_text}){tail}"
+    )
 
 
 def _configure_logging() -> None:

@@ -632,3 +632,97 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: _jsonable(v) for k, v in value.items()}
     return value
+
+
+def merge_datasets(directory: str | Path, sources: list[str | Path]) -> dict[str, Any]:
+    """Make ``directory`` one dataset of the shards and scenes of ``sources``, by symbolic links.
+
+    Training on several generated sets at once (glass rooms from one, mirrors from another) needs
+    no copy: each source shard is linked as shards/<k>-<its name> (k: the source's position), each
+    scene file as scenes/<scene id>.json, and the manifest lists every shard with its source's
+    record (size and sha256, so readers verify the linked file as usual) and split. The sources
+    must agree on resolution, horizon, waypoint spacing and material names, and their scene ids
+    must differ (the same set twice would count its samples twice). ``directory`` must not exist
+    yet or be empty. Returns the manifest; raises DatasetError naming what does not fit."""
+    from trustnav_schemas.dataset import read_manifest
+
+    directory = Path(directory)
+    if len(sources) < 2:
+        raise DatasetError(f"merge needs at least two source datasets, got {len(sources)}")
+    if directory.exists() and (not directory.is_dir() or any(directory.iterdir())):
+        raise DatasetError(f"{directory}: exists and is not an empty directory")
+    paths = [Path(s).resolve() for s in sources]
+    manifests = [read_manifest(p) for p in paths]
+    first = manifests[0]
+    for path, manifest in zip(paths[1:], manifests[1:], strict=True):
+        for name in ("resolution", "horizon", "dt_s", "material_names"):
+            if getattr(manifest, name) != getattr(first, name):
+                raise DatasetError(
+                    f"{path}: {name} {getattr(manifest, name)!r} differs from {paths[0]}'s "
+                    f"{getattr(first, name)!r}"
+                )
+    owner: dict[str, Path] = {}
+    for path, manifest in zip(paths, manifests, strict=True):
+        for record in manifest.shards:
+            if record.scene_id in owner:
+                raise DatasetError(
+                    f"scene {record.scene_id!r} is in both {owner[record.scene_id]} and {path}"
+                )
+            owner[record.scene_id] = path
+    (directory / SHARDS_DIR).mkdir(parents=True, exist_ok=True)
+    (directory / SCENES_DIR).mkdir(exist_ok=True)
+    records: list[ShardRecord] = []
+    for k, (path, manifest) in enumerate(zip(paths, manifests, strict=True)):
+        for record in manifest.shards:
+            name = f"{k}-{Path(record.file).name}"
+            (directory / SHARDS_DIR / name).symlink_to(path / record.file)
+            scene = path / SCENES_DIR / f"{record.scene_id}.json"
+            if scene.is_file():
+                (directory / SCENES_DIR / scene.name).symlink_to(scene)
+            records.append(
+                ShardRecord(
+                    f"{SHARDS_DIR}/{name}",
+                    record.scene_id,
+                    len(records),
+                    record.split,
+                    record.samples,
+                    record.bytes,
+                    record.sha256,
+                    dict(record.dropped),
+                )
+            )
+    per_split = {s: {"scenes": 0, "samples": 0} for s in SPLITS}
+    for r in records:
+        per_split[r.split]["scenes"] += 1
+        per_split[r.split]["samples"] += r.samples
+    manifest = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "code_version": code_version(),
+        "created_unix_s": time.time(),
+        "resolution": list(first.resolution),
+        "horizon": first.horizon,
+        "dt_s": first.dt_s,
+        "frames": first.raw.get("frames"),
+        "material_names": {str(k): v for k, v in first.material_names.items()},
+        "config": {"merged_from": [str(p) for p in paths]},
+        "sources": [
+            {
+                "directory": str(path),
+                "config": manifest.raw.get("config"),
+                "code_version": manifest.raw.get("code_version"),
+                "samples": sum(r.samples for r in manifest.shards),
+            }
+            for path, manifest in zip(paths, manifests, strict=True)
+        ],
+        "scene_files": None,
+        "splits": {s: sorted(r.scene_id for r in records if r.split == s) for s in SPLITS},
+        "shards": [r.to_json() for r in records],
+        "counts": {
+            "scenes": len(records),
+            "samples": sum(r.samples for r in records),
+            "per_split": per_split,
+        },
+    }
+    write_manifest(directory, manifest)
+    return manifest

@@ -304,3 +304,47 @@ def test_cluster_jobs_split_the_scene_range_into_one_dataset(tiny, tmp_path):
     assert [s["sha256"] for s in manifest["shards"]] == [
         s.sha256 for s in read_manifest(tiny).shards
     ]
+
+
+def test_merge_links_the_sources_into_one_verified_dataset(tiny, tmp_path):
+    other = tmp_path / "other"
+    generate_dataset(other, DatasetConfig(**{**TINY, "seed": 12, "scenes": 1}))
+    merged = tmp_path / "merged"
+    result = CliRunner().invoke(
+        dataset_app, ["merge", "--out", str(merged), str(tiny), str(other), "--json"]
+    )
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["samples"] == 6
+    dataset = open_dataset(merged)  # full verification: sha256 and arrays of the linked shards
+    assert len(dataset) == 6 and not dataset.skipped
+    sources = [open_dataset(tiny), open_dataset(other)]
+    expected = [s for source in sources for s in source]
+    for got, want in zip(dataset, expected, strict=True):
+        assert got.scene_id == want.scene_id
+        assert np.array_equal(got.trajectory, want.trajectory)
+        assert load_scene(dataset.scene_file(got.scene_id)) is not None
+    split_of = {r.scene_id: r.split for m in map(read_manifest, (tiny, other)) for r in m.shards}
+    assert {r.scene_id: r.split for r in dataset.manifest.shards} == split_of
+    # The merged directory is not a generation run: resuming one into it is refused.
+    with pytest.raises(DatasetError, match="different config"):
+        generate_dataset(merged, DatasetConfig(**TINY))
+
+
+def test_merge_refuses_what_does_not_fit(tiny, tmp_path):
+    def merge(out: Path, *sources: Path):
+        return CliRunner().invoke(dataset_app, ["merge", "--out", str(out), *map(str, sources)])
+
+    twice = merge(tmp_path / "twice", tiny, tiny)
+    assert twice.exit_code == 2 and "is in both" in twice.output
+    wide = tmp_path / "wide"
+    generate_dataset(wide, DatasetConfig(**{**TINY, "seed": 13, "scenes": 1, "width": 80}))
+    sizes = merge(tmp_path / "sizes", tiny, wide)
+    assert sizes.exit_code == 2 and "resolution" in sizes.output
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    (taken / "notes.txt").write_text("mine")
+    refused = merge(taken, tiny, wide)
+    assert refused.exit_code == 2 and "not an empty directory" in refused.output
+    assert sorted(p.name for p in taken.iterdir()) == ["notes.txt"]
+    missing = merge(tmp_path / "missing", tiny, tmp_path / "nowhere")
+    assert missing.exit_code == 2 and "nowhere" in missing.output
