@@ -9,6 +9,7 @@ from trustnav_mapping.observation import (
     fit_plane,
     observe,
     ray_strides,
+    unreliable_regions,
     virtual_depth_ranges,
     virtual_start_depths,
 )
@@ -235,6 +236,29 @@ def test_fit_plane_refuses_lines_and_corners():
     corner[200:, 2] = 3.0 + corner[200:, 0] + 1.0  # half on a second, inclined plane
     assert fit_plane(corner, tolerance, 0.85, 0.1) is None
     assert fit_plane(flat[:5], tolerance[:5], 0.85, 0.1) is None
+
+
+def test_regions_are_numbered_in_raster_order_with_their_rings():
+    from scipy import ndimage
+
+    rng = np.random.default_rng(3)
+    for k in range(6):
+        # Many small regions close together: where two lie within the border of a pixel, the
+        # ring takes the higher number, so the numbering must be scipy's raster order exactly.
+        seeds = rng.random((60, 80)) < 0.01 + 0.01 * (k % 3)
+        unreliable = ndimage.binary_dilation(seeds) if k % 2 else seeds
+        trusted = ~unreliable & (rng.random((60, 80)) < 0.9)
+        regions = unreliable_regions(unreliable, trusted, border_px=3)
+        labels, count = ndimage.label(unreliable, structure=np.ones((3, 3), dtype=bool))
+        around = ndimage.maximum_filter(labels, size=7, mode="constant")
+        assert regions.count == count > 1
+        assert np.array_equal(regions.labels, labels)
+        assert np.array_equal(regions.around, around)
+        assert np.array_equal(regions.ring, trusted & (labels == 0) & (around > 0))
+        rows, cols, region = regions.ring_pixels
+        assert np.array_equal(region, around[rows, cols]) and regions.ring[rows, cols].all()
+    empty = unreliable_regions(np.zeros((5, 5), bool), np.ones((5, 5), bool), 3)
+    assert empty.count == 0 and not empty.ring.any() and len(empty.inside) == 0
 
 
 def test_regions_whose_ring_is_not_one_plane_keep_the_border_rule():

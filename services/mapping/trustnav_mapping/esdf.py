@@ -31,10 +31,13 @@ def signed_distance(
     # the transform says, so it runs only on the occupied bounding box grown by that distance
     # (and the inside distances are unchanged: the margin is free and nearer than anything beyond).
     margin = int(np.ceil(truncation_m / resolution_m))
+    # Two passes over the grid (x, then y and z from one (ny, nz) projection), not three.
+    across = occ.any(axis=0)
+    hits = (occ.reshape(occ.shape[0], -1).any(axis=1), across.any(axis=1), across.any(axis=0))
     box = []
-    for axis in range(3):
-        hit = np.flatnonzero(occ.any(axis=tuple(a for a in range(3) if a != axis)))
-        box.append(slice(max(0, hit[0] - margin), min(occ.shape[axis], hit[-1] + 1 + margin)))
+    for axis, hit in enumerate(hits):
+        index = np.flatnonzero(hit)
+        box.append(slice(max(0, index[0] - margin), min(occ.shape[axis], index[-1] + 1 + margin)))
     sdf = np.full(occ.shape, truncation_m, dtype=np.float32)
     sdf[tuple(box)] = _signed_distance(occ[tuple(box)], resolution_m, truncation_m, threads)
     return sdf
@@ -49,8 +52,8 @@ def _signed_distance(
     dist = edt.edt(
         labels, anisotropy=(resolution_m,) * 3, black_border=False, parallel=threads
     ).astype(np.float32, copy=False)
-    sdf = np.where(occ, np.float32(resolution_m) - dist, dist)
-    return np.clip(sdf, -truncation_m, truncation_m, out=sdf)
+    np.subtract(np.float32(resolution_m), dist, out=dist, where=occ)
+    return np.clip(dist, -truncation_m, truncation_m, out=dist)
 
 
 @dataclass(frozen=True)

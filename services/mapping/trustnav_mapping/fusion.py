@@ -39,6 +39,7 @@ class FusedMap:
         # _nonzero_bytes.
         self._evidence = np.zeros(-(-(self.cells[..., 0].size + 1) // 8) * 8, dtype=np.uint8)
         self._last_decay_s = -np.inf
+        self._bounds: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def hard(self) -> np.ndarray:
@@ -165,15 +166,29 @@ class FusedMap:
         )
         cells = self.cells.reshape(-1, 3)
         current = np.take(cells, touched, axis=0)
-        # Whole contiguous rows: strided column updates and np.clip are several times slower.
+        # Whole contiguous rows: strided column updates and np.clip are several times slower,
+        # and so is a bound broadcast along rows of three (1.8 against 0.2 ms for 120k cells).
         current += np.take(table, codes, axis=0)
-        np.minimum(current, np.float32([c.log_odds_max, c.log_odds_max, np.inf]), out=current)
-        np.maximum(current, np.float32([c.log_odds_min, c.log_odds_min, -np.inf]), out=current)
+        low, high = self._log_odds_bounds(len(current))
+        flat = current.reshape(-1)
+        np.minimum(flat, high, out=flat)
+        np.maximum(flat, low, out=flat)
         current[:, 2] = stamp_s
         # Whole 12-byte cells scatter about twice as fast as rows of three floats.
         cell = np.dtype((np.void, cells.itemsize * 3))
         cells.view(cell).reshape(-1)[touched] = current.view(cell).reshape(-1)
         self.decay(stamp_s, obs.camera_position if vehicle is None else vehicle)
+
+    def _log_odds_bounds(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) float32 (3 n,): the log-odds limits of n cells laid out as ``cells`` (the
+        time last seen unbounded), kept between frames and grown as needed."""
+        if self._bounds is None or len(self._bounds[0]) < 3 * n:
+            c = self.config
+            rows = max(n, 2 * (0 if self._bounds is None else len(self._bounds[0]) // 3))
+            low = np.float32([c.log_odds_min, c.log_odds_min, -np.inf])
+            high = np.float32([c.log_odds_max, c.log_odds_max, np.inf])
+            self._bounds = (np.tile(low, rows), np.tile(high, rows))
+        return self._bounds[0][: 3 * n], self._bounds[1][: 3 * n]
 
     def _drop_known_free(
         self, index: np.ndarray, is_open: np.ndarray, layer: int, spare: int
