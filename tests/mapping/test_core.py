@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_info
 
-from trustnav_mapping.core import MappingCore, one_blas_thread
+from trustnav_mapping.core import MappingCore, SingleThreaded
 
 
 def test_fused_esdf_matches_true_distance_near_seen_surfaces(room, view):
@@ -44,7 +44,12 @@ def test_bad_input_is_rejected_and_the_map_is_untouched(room, view, change, mess
     np.testing.assert_array_equal(core.map.last_seen, before[1])
 
 
-def test_the_core_runs_blas_on_one_thread_where_asked():
-    with one_blas_thread():
+def test_the_core_runs_blas_and_opencv_on_one_thread_where_asked():
+    import cv2
+
+    cv2.setNumThreads(2)
+    with SingleThreaded():
         blas = [pool for pool in threadpool_info() if pool["user_api"] == "blas"]
         assert blas and all(pool["num_threads"] == 1 for pool in blas)
+        assert cv2.getNumThreads() == 1
+    assert cv2.getNumThreads() == 2

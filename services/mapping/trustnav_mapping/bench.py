@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from trustnav_mapping.config import MappingConfig
-from trustnav_mapping.core import MappingCore, one_blas_thread
+from trustnav_mapping.core import MappingCore, SingleThreaded
 from trustnav_mapping.synthetic import BoxWorld, intrinsics_for, look_at
 
 log = logging.getLogger(__name__)
@@ -64,7 +64,7 @@ def run_bench(frames: int = 40, edt_threads: int = 1) -> dict:
     result: dict = {"update_ms": {}, "update_cpu_ms": {}, "stage_ms_p50": {}}
     for width, height in RESOLUTIONS:
         log.info("timing %d updates at %dx%d", frames, width, height)
-        with one_blas_thread():  # as the service runs
+        with SingleThreaded():  # as the service runs
             wall, cpu, stages = time_updates(width, height, frames, config)
         size = f"{width}x{height}"
         for name, ms in (("update_ms", wall), ("update_cpu_ms", cpu)):

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 
+import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
@@ -17,15 +18,29 @@ from trustnav_mapping.observation import Observation, observe
 from trustnav_mapping.projection import Intrinsics
 
 
-def one_blas_thread() -> threadpool_limits:
-    """Limit BLAS to one thread (a context manager, or in force from the call on).
+class SingleThreaded:
+    """BLAS and OpenCV on one thread each: in force from construction, restored on leaving a
+    ``with`` block (used without one, it stays in force).
 
     The core's matrix products are (N, 3) @ (3, 3): OpenBLAS spreads them over every core and
     spends more time handing out the work than doing it. On dev-2c `trustnav bench mapping` took
     41.9 ms of CPU per update with its default threads and 26.6 ms with one, and its wall time
-    dropped too (28.5 to 26.5 ms). The demo's supervisor sets OPENBLAS_NUM_THREADS=1 for every
-    service; this keeps the service and the bench so when they are started any other way."""
-    return threadpool_limits(limits=1, user_api="blas")
+    dropped too (28.5 to 26.5 ms). OpenCV's labelling and dilation of a 320x240 mask are as short:
+    with its two threads here they cost 1.3 ms more CPU per update for no gain in wall time. The
+    demo's supervisor sets OPENBLAS_NUM_THREADS=1 for every service; this keeps the service and
+    the bench so when they are started any other way."""
+
+    def __init__(self) -> None:
+        self._blas = threadpool_limits(limits=1, user_api="blas")
+        self._cv2_threads = cv2.getNumThreads()
+        cv2.setNumThreads(1)
+
+    def __enter__(self) -> SingleThreaded:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._blas.restore_original_limits()
+        cv2.setNumThreads(self._cv2_threads)
 
 
 class MappingCore:

@@ -15,7 +15,7 @@ from pydantic_settings import SettingsConfigDict
 
 from trustnav_bus import Node, ServiceSettings
 from trustnav_mapping.config import MappingConfig
-from trustnav_mapping.core import MappingCore, one_blas_thread
+from trustnav_mapping.core import MappingCore, SingleThreaded
 from trustnav_mapping.esdf import LocalEsdf
 from trustnav_mapping.inputs import FrameMatcher, Pairing, PoseGate, depth_problem
 from trustnav_schemas import keys
@@ -243,7 +243,7 @@ def to_message(esdf: LocalEsdf, source_frame_id: int) -> EsdfMap:
 
 def run(settings: MappingSettings) -> None:
     """Serve every namespace of the settings, one mapping thread each, until stopped."""
-    one_blas_thread()
+    SingleThreaded()
     with Node("mapping", settings.bus) as node:
         mappers = [NamespaceMapper(node, ns, settings) for ns in node.namespaces]
         node.stats.note(
