@@ -116,7 +116,7 @@ def observe(
     samples = ray_samples(
         intrinsics, d.shape, base, tuple(depths.tolist()), tuple(strides.tolist())
     )
-    rotation = np.ascontiguousarray(T[:3, :3].T, dtype=np.float32)
+    to_world = camera_to_world_rows(T)
     virtual_hard = virtual_soft = free = np.zeros((0, 3), dtype=np.float32)
     hard_open = soft_open = np.zeros(0, dtype=bool)
     if m is not None:
@@ -140,15 +140,15 @@ def observe(
             is_open = (pixel_start <= np.float32(config.near_m))[keep]
             virtual = virtual[keep]
         kind = np.take(code, virtual)
-        virtual_hard = samples.points(virtual[kind == 1], rotation, origin)
-        virtual_soft = samples.points(virtual[kind == 2], rotation, origin)
+        virtual_hard = samples.points(virtual[kind == 1], to_world)
+        virtual_soft = samples.points(virtual[kind == 2], to_world)
         hard_open, soft_open = is_open[kind == 1], is_open[kind == 2]
     if clear_free_space:
         # Carve up to a margin short of the surface, or to far_m for longer readings.
         limit = np.minimum(d - np.float32(config.surface_margin_m), np.float32(config.far_m))
         limit[~(reliable & finite)] = -np.inf
         carved = samples.depth <= np.take(limit.reshape(-1), samples.pixel)
-        free = samples.points(np.flatnonzero(carved), rotation, origin)
+        free = samples.points(np.flatnonzero(carved), to_world)
     return Observation(
         camera_position=origin,
         depth_points=depth_points,
@@ -587,18 +587,25 @@ def ray_strides(
 class RaySamples:
     """Where points along rays go (virtual obstacles, free space), for one camera geometry: sample
     j lies on the ray of base-grid pixel ``pixel[j]`` (flat index) at z-depth ``depth[j]``, at
-    ``offset[j]`` in the camera frame [m]. Read-only: cached and shared between frames."""
+    ``offset[j, :3]`` in the camera frame [m]. Read-only: cached and shared between frames."""
 
     pixel: np.ndarray  # intp (N,)
     depth: np.ndarray  # float32 (N,)
-    offset: np.ndarray  # float32 (N, 3)
+    #: float32 (N, 4): homogeneous (x, y, z, 1), so that one product rotates and translates (adding
+    #: the origin to rows of three afterwards cost more than the product itself)
+    offset: np.ndarray
 
-    def points(self, index: np.ndarray, rotation_t: np.ndarray, origin: np.ndarray) -> np.ndarray:
-        """World points float32 (n, 3) of the samples ``index``; rotation_t: R_world_camera
-        transposed (float32 3x3), origin: the camera position."""
-        points = np.take(self.offset, index, axis=0) @ rotation_t
-        points += origin
-        return points
+    def points(self, index: np.ndarray, camera_to_world: np.ndarray) -> np.ndarray:
+        """World points float32 (n, 3) of the samples ``index``; camera_to_world: float32 (4, 3),
+        R_world_camera transposed over the camera position (camera_to_world_rows)."""
+        return np.take(self.offset, index, axis=0) @ camera_to_world
+
+
+def camera_to_world_rows(T_world_camera: np.ndarray) -> np.ndarray:
+    """float32 (4, 3) [R^T; t] of a 4x4 pose: homogeneous camera-frame rows times it are world
+    points."""
+    T = np.asarray(T_world_camera)
+    return np.ascontiguousarray(np.vstack([T[:3, :3].T, T[:3, 3]]), dtype=np.float32)
 
 
 @functools.lru_cache(maxsize=8)
@@ -629,7 +636,9 @@ def ray_samples(
         pixel = (rows[:, None] * width + cols[None, :]).reshape(-1)
         pixels.append(np.repeat(pixel, len(t)))
         sample_depths.append(np.tile(t, len(pixel)))
-        offsets.append((ray[:, None, :] * t[None, :, None]).reshape(-1, 3))
+        offset = np.ones((len(pixel), len(t), 4), dtype=np.float32)
+        offset[..., :3] = ray[:, None, :] * t[None, :, None]
+        offsets.append(offset.reshape(-1, 4))
     samples = RaySamples(
         pixel=np.concatenate(pixels).astype(np.intp),
         depth=np.concatenate(sample_depths),
