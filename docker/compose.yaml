@@ -96,7 +96,7 @@ services:
         <<: *slim
         PACKAGES: schemas services/mapping .
         SERVICES: mapping
-        IMPORTS: scipy edt threadpoolctl
+        IMPORTS: scipy edt threadpoolctl cv2
         FORBID: torch open3d
     command: ["trustnav", "service", "mapping"]
     network_mode: host
