@@ -36,6 +36,7 @@ from trustnav_schemas.dataset import (
     SPLITS,
     DatasetError,
     ShardRecord,
+    read_manifest,
     verify_shard,
     write_manifest,
     write_shard,
@@ -485,10 +486,7 @@ def build_manifest(
     dropped: Counter = Counter()
     for r in records:
         dropped.update(r.dropped)
-    per_split = {s: {"scenes": 0, "samples": 0} for s in SPLITS}
-    for r in records:
-        per_split[r.split]["scenes"] += 1
-        per_split[r.split]["samples"] += r.samples
+    splits, per_split = _split_summary(records)
     return {
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,
@@ -507,7 +505,7 @@ def build_manifest(
         "config": config.content(),
         "scene_files": str(scene_files) if scene_files else None,
         "scene_seeds": {r.scene_id: scene_seed(config.seed, r.scene_index) for r in records},
-        "splits": {s: sorted(r.scene_id for r in records if r.split == s) for s in SPLITS},
+        "splits": splits,
         "shards": [r.to_json() for r in sorted(records, key=lambda r: r.scene_index)],
         "counts": {
             "scenes": len(records),
@@ -517,6 +515,18 @@ def build_manifest(
             "shard_wall_s": round(seconds, 3),
         },
     }
+
+
+def _split_summary(
+    records: list[ShardRecord],
+) -> tuple[dict[str, list[str]], dict[str, dict[str, int]]]:
+    """The manifest's "splits" (sorted scene ids per split) and "per_split" counts of records."""
+    splits = {s: sorted(r.scene_id for r in records if r.split == s) for s in SPLITS}
+    per_split = {s: {"scenes": 0, "samples": 0} for s in SPLITS}
+    for r in records:
+        per_split[r.split]["scenes"] += 1
+        per_split[r.split]["samples"] += r.samples
+    return splits, per_split
 
 
 def generate_dataset(
@@ -644,8 +654,6 @@ def merge_datasets(directory: str | Path, sources: list[str | Path]) -> dict[str
     must agree on resolution, horizon, waypoint spacing and material names, and their scene ids
     must differ (the same set twice would count its samples twice). ``directory`` must not exist
     yet or be empty. Returns the manifest; raises DatasetError naming what does not fit."""
-    from trustnav_schemas.dataset import read_manifest
-
     directory = Path(directory)
     if len(sources) < 2:
         raise DatasetError(f"merge needs at least two source datasets, got {len(sources)}")
@@ -691,10 +699,7 @@ def merge_datasets(directory: str | Path, sources: list[str | Path]) -> dict[str
                     dict(record.dropped),
                 )
             )
-    per_split = {s: {"scenes": 0, "samples": 0} for s in SPLITS}
-    for r in records:
-        per_split[r.split]["scenes"] += 1
-        per_split[r.split]["samples"] += r.samples
+    splits, per_split = _split_summary(records)
     manifest = {
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,
@@ -716,7 +721,7 @@ def merge_datasets(directory: str | Path, sources: list[str | Path]) -> dict[str
             for path, manifest in zip(paths, manifests, strict=True)
         ],
         "scene_files": None,
-        "splits": {s: sorted(r.scene_id for r in records if r.split == s) for s in SPLITS},
+        "splits": splits,
         "shards": [r.to_json() for r in records],
         "counts": {
             "scenes": len(records),
