@@ -220,6 +220,18 @@ def _envelope(view: memoryview) -> Any:
     return _unpack(view, _legacy_hook)
 
 
+def _unchanged(data: dict) -> dict:
+    return data
+
+
+#: (schema_name, version) -> the translation of that version's data into version + 1's: how
+#: recordings of an older schema stay readable. Only versions listed here are read.
+UPGRADES: dict[tuple[str, int], Callable[[dict], dict]] = {
+    # Version 2 added optional fields (the source frame's camera geometry), absent in version 1.
+    ("trustnav.ReliabilityMap", 1): _unchanged,
+}
+
+
 def _decode(payload: Any, expected: type[M] | None) -> M:
     envelope = _envelope(_as_bytes_view(payload))
     if not isinstance(envelope, dict) or set(envelope) != {"type", "version", "data"}:
@@ -230,12 +242,15 @@ def _decode(payload: Any, expected: type[M] | None) -> M:
         raise DecodeError(f"unknown message type {name!r}")
     if expected is not None and cls is not expected:
         raise DecodeError(f"expected {expected.schema_name}, got {name}")
-    if version != cls.schema_version:
-        raise DecodeError(
-            f"{name} version {version!r} is not the supported version {cls.schema_version}"
-        )
     if not isinstance(data, dict):
         raise DecodeError(f"{name} data is not a map")
+    while version != cls.schema_version:
+        upgrade = UPGRADES.get((name, version)) if isinstance(version, int) else None
+        if upgrade is None:
+            raise DecodeError(
+                f"{name} version {version!r} is not the supported version {cls.schema_version}"
+            )
+        data, version = upgrade(data), version + 1
     try:
         return cls.model_validate(data)
     except ValidationError as error:

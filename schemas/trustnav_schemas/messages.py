@@ -121,7 +121,9 @@ class ReliabilityMap(Message):
     """Per-pixel perceptual reliability of one RgbdFrame, plus the student's features for the planner."""
 
     schema_name: ClassVar[str] = "trustnav.ReliabilityMap"
-    schema_version: ClassVar[int] = 1
+    #: 2 adds the source frame's camera geometry (intrinsics, T_world_camera); a version-1 map
+    #: decodes as version 2 without it (codec.UPGRADES).
+    schema_version: ClassVar[int] = 2
 
     camera: str = Field(min_length=1, description="camera name of the source frame")
     source_frame_id: int = Field(ge=0, description="frame_id of the RgbdFrame this map is for")
@@ -146,6 +148,30 @@ class ReliabilityMap(Message):
     latency_ms: float = Field(
         default=0.0, ge=0, description="[ms] from frame receipt to publication"
     )
+    intrinsics: Intrinsics | None = Field(
+        default=None,
+        description="pinhole intrinsics of the source frame (at the map's resolution); with "
+        "T_world_camera it lets a consumer look up the reliability of any world point in view",
+    )
+    T_world_camera: Pose | None = Field(
+        default=None,
+        description="camera optical frame in the world (ENU) at the source frame's capture",
+    )
+
+    @model_validator(mode="after")
+    def _geometry_fits(self) -> "ReliabilityMap":
+        if (self.intrinsics is None) != (self.T_world_camera is None):
+            raise ValueError("intrinsics and T_world_camera must be given together")
+        h, w = self.reliability.shape
+        if self.intrinsics is not None and (self.intrinsics.width, self.intrinsics.height) != (
+            w,
+            h,
+        ):
+            raise ValueError(
+                f"intrinsics are for {self.intrinsics.width}x{self.intrinsics.height} px, "
+                f"the reliability map is {w}x{h}"
+            )
+        return self
 
     @model_validator(mode="after")
     def _tokens_match_grids(self) -> "ReliabilityMap":
@@ -177,6 +203,9 @@ class ReliabilityMap(Message):
             reliability_tokens=np.ones((2, 4), dtype=np.float16),
             reliability_token_grid=(1, 2),
             model_id="example",
+            intrinsics=Intrinsics(width=8, height=6, fx=6.0, fy=6.0, cx=3.5, cy=2.5),
+            # The optical frame (x right, y down, z ahead) of a camera 1.2 m up, facing world +x.
+            T_world_camera=Pose(position=(0.0, 0.0, 1.2), orientation=(0.5, -0.5, 0.5, -0.5)),
         )
 
 
@@ -415,7 +444,9 @@ class Trajectory(Message):
         Annotated[np.ndarray, Array(["float32", "float64"], [None, None, 3], finite=True)] | None
     ) = Field(default=None, description="[m] all sampled candidates (K, H, 3), world frame")
     candidate_costs: Annotated[np.ndarray, Array(["float32", "float64"], [None])] | None = Field(
-        default=None, description="guidance cost C of each candidate (K,); inf = infeasible"
+        default=None,
+        description="what each candidate was ranked by (K,): its guidance cost C plus the "
+        "planner's choice terms (cost_terms['score'] for the chosen one); inf = infeasible",
     )
     chosen: int = Field(default=0, ge=0, description="index of the chosen candidate")
     cost_terms: dict[str, float] = Field(

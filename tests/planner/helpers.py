@@ -7,7 +7,7 @@ from trustnav_planner.checkpoint import PlannerCheckpoint
 from trustnav_planner.model import ConditionalUnet1D, DenoiserConfig
 from trustnav_planner.representation import Normalizer
 from trustnav_planner.sampler import NoiseScheduleConfig
-from trustnav_schemas.geometry import Pose, quaternion_from_yaw
+from trustnav_schemas.geometry import Intrinsics, Pose, quaternion_from_yaw
 from trustnav_schemas.messages import EsdfMap, Goal, ReliabilityMap, VehicleState
 
 NOW = 1_700_000_000_000_000_000
@@ -67,18 +67,35 @@ def esdf(value: float = 2.0, stamp: int = NOW) -> EsdfMap:
     )
 
 
-def reliability(stamp: int = NOW) -> ReliabilityMap:
+def camera_pose(position=(1.0, 2.0, 1.5), yaw: float = 0.3) -> Pose:
+    """The optical frame (x right, y down, z ahead) of a level camera facing ``yaw``."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    transform = np.eye(4)
+    transform[:3, :3] = np.array([[s, 0.0, c], [-c, 0.0, s], [0.0, -1.0, 0.0]])
+    transform[:3, 3] = position
+    return Pose.from_matrix(transform)
+
+
+def reliability(
+    stamp: int = NOW, values: np.ndarray | None = None, geometry: bool = True
+) -> ReliabilityMap:
+    """A 8x6 map (uint8 ``values``, default 200 everywhere) from a 90-degree camera on the
+    vehicle of ``state()``; geometry=False: without the camera geometry (a version-1 map)."""
     return ReliabilityMap(
         stamp_ns=stamp,
         camera="c",
         source_frame_id=1,
         source_stamp_ns=stamp,
-        reliability=np.full((6, 8), 200, np.uint8),
+        reliability=np.full((6, 8), 200, np.uint8) if values is None else values,
         image_tokens=np.zeros((6, 16), np.float16),
         image_token_grid=(2, 3),
         reliability_tokens=np.ones((4, 4), np.float16),
         reliability_token_grid=(2, 2),
         model_id="r",
+        intrinsics=Intrinsics(width=8, height=6, fx=4.0, fy=4.0, cx=3.5, cy=2.5)
+        if geometry
+        else None,
+        T_world_camera=camera_pose() if geometry else None,
     )
 
 

@@ -11,8 +11,10 @@ from trustnav_planner.costs import (
     EgoFrame,
     EsdfGrid,
     chomp_potential,
+    project_reliability,
     sanitize_layer,
     trajectory_costs,
+    unreliability_cost,
 )
 
 
@@ -140,3 +142,25 @@ def test_ego_frame_round_trip_and_costs() -> None:
     assert torch.allclose(terms.total, cfg.w_obs * terms.obs + cfg.w_goal * terms.goal)
     with pytest.raises(ValueError, match="perc_epsilon_m"):
         CostConfig(obs_epsilon_m=1.0, perc_epsilon_m=0.5)
+
+
+def test_unreliability_cost_is_the_mean_doubt_over_waypoints_in_view() -> None:
+    from .helpers import camera_pose
+
+    camera = camera_pose(position=(0.0, 0.0, 1.5), yaw=0.0).matrix()
+    k = (4.0, 4.0, 3.5, 2.5)  # 8x6 px, 90 degrees across
+    m = np.ones((6, 8))
+    m[:, :4] = 0.25  # the left half of the image: the vehicle's left (+y)
+    ahead = np.linspace(0.5, 3.0, 6)
+    left = np.stack([ahead, 0.4 * ahead, np.full(6, 1.5)], axis=-1)
+    right = left * np.array([1.0, -1.0, 1.0])
+    behind = left * np.array([-1.0, 1.0, 1.0])
+    half = np.concatenate([left[:3], right[3:]])
+    tau = project_reliability(np.stack([left, behind]), m, k, camera)
+    assert tau.shape == (2, 6) and np.allclose(tau[0], 0.25) and np.isnan(tau[1]).all()
+    cost = unreliability_cost(np.stack([left, right, behind, half]), m, k, camera)
+    np.testing.assert_allclose(cost, [0.75, 0.0, 0.0, 0.375])
+    # Out of view to the left, in front of the camera: the left border's doubt, not none.
+    aside = np.stack([ahead, 3.0 * ahead, np.full(6, 1.5)], axis=-1)
+    assert np.isnan(project_reliability(aside, m, k, camera)).all()
+    np.testing.assert_allclose(unreliability_cost(aside[None], m, k, camera), [0.75])

@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from trustnav_planner.costs import EgoFrame
+from trustnav_planner.costs import EgoFrame, intrinsics_tuple, unreliability_cost
 from trustnav_planner.plan import (
     Planner,
     PlannerConfig,
@@ -50,6 +50,45 @@ def test_plan_with_fresh_inputs(planner: Planner) -> None:
     np.testing.assert_allclose(traj.waypoints, traj.candidates[traj.chosen])
     # ego -> world: the candidates are placed around the vehicle, not around the world origin
     assert np.linalg.norm(traj.waypoints[0] - np.array([1.0, 2.0, 1.5])) < 2.0
+
+
+def test_candidates_are_ranked_by_the_reliability_of_what_they_fly_through() -> None:
+    # The image's left half (the vehicle's left) is unreliable: candidates that fly through
+    # what the camera saw there cost more when the plan is chosen.
+    values = np.full((6, 8), 255, np.uint8)
+    values[:, :4] = 0
+    rel = _reliability(values=values)
+    config = PlannerConfig(
+        sampler=SamplerConfig(num_candidates=8, steps=3, backend="eager"),
+        seed=0,
+        max_speed_mps=1e3,
+        max_accel_mps2=1e6,
+        w_safe=1e3,
+        w_unobserved=0.0,
+    )
+    traj = Planner(tiny_checkpoint(), config).plan(_state(), GOAL, _esdf(), rel, now_ns=NOW)
+    safe = unreliability_cost(
+        traj.candidates,
+        rel.as_float(),
+        intrinsics_tuple(rel.intrinsics),
+        rel.T_world_camera.matrix(),
+    )
+    assert safe.max() - safe.min() > 0.1  # the candidates differ, so the choice is tested
+    assert traj.chosen == int(np.argmin(safe))
+    assert traj.cost_terms["safe"] == pytest.approx(safe[traj.chosen])
+    assert traj.candidate_costs[traj.chosen] == pytest.approx(traj.cost_terms["score"], rel=1e-6)
+    assert not traj.degraded
+
+    unscored = Planner(tiny_checkpoint(), replace(config, w_safe=0.0))
+    assert "safe" not in unscored.plan(_state(), GOAL, _esdf(), rel, now_ns=NOW).cost_terms
+
+
+def test_a_reliability_map_without_camera_geometry_is_reported(planner: Planner) -> None:
+    traj = planner.plan(_state(), GOAL, _esdf(), _reliability(geometry=False), now_ns=NOW)
+    assert traj.degraded and "safe" not in traj.cost_terms
+    assert traj.warnings == [
+        "reliability map carries no camera geometry: candidates not scored on it"
+    ]
 
 
 def test_missing_stale_and_corrupted_inputs_are_reported(planner: Planner) -> None:

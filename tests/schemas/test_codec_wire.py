@@ -8,7 +8,7 @@ import pytest
 
 from trustnav.recording.mcapfile import McapRecorder, read
 from trustnav_schemas import codec, keys
-from trustnav_schemas.messages import MESSAGE_TYPES, Goal, RgbdFrame, Trajectory
+from trustnav_schemas.messages import MESSAGE_TYPES, Goal, ReliabilityMap, RgbdFrame, Trajectory
 
 
 def _align(size: int) -> int:
@@ -117,6 +117,20 @@ def test_unsupported_version_is_named():
     header["version"] = 99
     with pytest.raises(codec.DecodeError, match="version 99"):
         codec.decode(_join(header, tail), Goal)
+
+
+def test_a_version_1_reliability_map_is_read_as_version_2_without_camera_geometry():
+    header, tail = _split(codec.encode(ReliabilityMap.example()))
+    assert header["version"] == 2
+    for name in ("intrinsics", "T_world_camera"):
+        del header["data"][name]
+    header["version"] = 1
+    back = codec.decode(_join(header, tail), ReliabilityMap)
+    assert back.intrinsics is None and back.T_world_camera is None
+    assert np.array_equal(back.reliability, ReliabilityMap.example().reliability)
+    header["version"] = 0  # no translation from a version that never existed
+    with pytest.raises(codec.DecodeError, match="version 0"):
+        codec.decode(_join(header, tail), ReliabilityMap)
 
 
 def _frame_parts():

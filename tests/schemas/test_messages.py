@@ -131,6 +131,20 @@ def test_token_count_must_match_grid():
         ReliabilityMap.model_validate(data)
 
 
+def test_reliability_map_camera_geometry_fits_the_map():
+    example = ReliabilityMap.example()
+    rotation = example.T_world_camera.matrix()[:3, :3]
+    assert np.allclose(rotation[:, 2], [1, 0, 0]) and np.allclose(rotation[:, 1], [0, 0, -1])
+    data = example.model_dump()
+    data["intrinsics"] = {**data["intrinsics"], "width": 16}
+    with pytest.raises(ValueError, match="intrinsics are for 16x6 px, the reliability map is 8x6"):
+        ReliabilityMap.model_validate(data)
+    data = example.model_dump()
+    data["T_world_camera"] = None
+    with pytest.raises(ValueError, match="must be given together"):
+        ReliabilityMap.model_validate(data)
+
+
 def test_esdf_layers_must_agree():
     data = EsdfMap.example().model_dump()
     data["soft"] = np.zeros((2, 2, 2), dtype=np.float16)

@@ -20,7 +20,7 @@ from trustnav_planner.model import ConditionalUnet1D, DenoiserConfig, count_para
 from trustnav_planner.plan import Planner, PlannerConfig
 from trustnav_planner.representation import Normalizer
 from trustnav_planner.sampler import NoiseScheduleConfig, SamplerConfig
-from trustnav_schemas.geometry import Pose, quaternion_from_yaw
+from trustnav_schemas.geometry import Intrinsics, Pose, quaternion_from_yaw
 from trustnav_schemas.messages import EsdfMap, Goal, ReliabilityMap, VehicleState
 
 logger = logging.getLogger(__name__)
@@ -115,6 +115,11 @@ def synthetic_scene(
         ),
         reliability_token_grid=(1, mc.n_reliability_tokens),
         model_id="bench",
+        # A 64x48 px camera (77 degrees across) on the vehicle, facing +x.
+        intrinsics=Intrinsics(width=64, height=48, fx=40.0, fy=40.0, cx=31.5, cy=23.5),
+        T_world_camera=Pose.from_matrix(
+            np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 1.5], [0, 0, 0, 1]], float)
+        ),
     )
     return state, goal, esdf, rel
 
@@ -232,6 +237,12 @@ def _sample_inputs(
         reliability_tokens=reliability_patch_tokens(sample.teacher, grid, side).astype(np.float16),
         reliability_token_grid=grid,
         model_id="teacher",
+        intrinsics=Intrinsics(
+            width=sample.teacher.shape[1],
+            height=sample.teacher.shape[0],
+            **dict(zip(("fx", "fy", "cx", "cy"), map(float, sample.intrinsics), strict=True)),
+        ),
+        T_world_camera=Pose.from_matrix(sample.T_world_camera),
     )
     return state, goal, esdf, rel
 

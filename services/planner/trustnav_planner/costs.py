@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -16,6 +17,9 @@ import torch
 import torch.nn.functional as F
 
 logger = logging.getLogger(__name__)
+
+#: Points nearer the camera than this along its axis do not project into the image [m].
+MIN_PROJECTION_DEPTH_M = 0.1
 
 
 @dataclass
@@ -283,3 +287,69 @@ def trajectory_costs(
     goal_cost = ((positions[:, -1, :] - goal) ** 2).sum(-1)
     total = config.w_obs * obs + config.w_goal * goal_cost + config.w_perc * perc
     return CostTerms(obs=obs, goal=goal_cost, perc=perc, total=total)
+
+
+def project_reliability(
+    points: np.ndarray,
+    reliability: np.ndarray,
+    intrinsics: Sequence[float],
+    T_world_camera: np.ndarray,
+    border: bool = False,
+) -> np.ndarray:
+    """The reliability map bilinearly sampled where each point projects into the image.
+
+    points (..., 3) world [m]; reliability (h, w) in [0, 1]; intrinsics (fx, fy, cx, cy) [px] at
+    (w, h), pixel centres at integer u, v; T_world_camera (4, 4) optical frame. Returns (...),
+    NaN for points behind the camera or outside the image; border=True: a point in front of the
+    camera but outside the image reads the nearest border pixel instead."""
+    p = np.asarray(points, dtype=np.float64)
+    T = np.linalg.inv(np.asarray(T_world_camera, dtype=np.float64))
+    cam = p @ T[:3, :3].T + T[:3, 3]
+    fx, fy, cx, cy = (float(v) for v in intrinsics)
+    h, w = reliability.shape
+    z = cam[..., 2]
+    safe_z = np.maximum(z, MIN_PROJECTION_DEPTH_M)
+    u = fx * cam[..., 0] / safe_z + cx
+    v = fy * cam[..., 1] / safe_z + cy
+    if border:
+        u, v = np.clip(u, 0, w - 1), np.clip(v, 0, h - 1)
+    inside = (z > MIN_PROJECTION_DEPTH_M) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    out = np.full(p.shape[:-1], math.nan)
+    if not inside.any():
+        return out
+    u, v = u[inside], v[inside]
+    u0 = np.minimum(np.floor(u).astype(int), w - 2) if w > 1 else np.zeros(len(u), int)
+    v0 = np.minimum(np.floor(v).astype(int), h - 2) if h > 1 else np.zeros(len(v), int)
+    u1, v1 = np.minimum(u0 + 1, w - 1), np.minimum(v0 + 1, h - 1)
+    a, b = u - u0, v - v0
+    m = np.asarray(reliability, dtype=np.float64)
+    out[inside] = (
+        m[v0, u0] * (1 - a) * (1 - b)
+        + m[v0, u1] * a * (1 - b)
+        + m[v1, u0] * (1 - a) * b
+        + m[v1, u1] * a * b
+    )
+    return out
+
+
+def intrinsics_tuple(intrinsics) -> tuple[float, float, float, float]:
+    """(fx, fy, cx, cy) [px] of a schema Intrinsics."""
+    return (intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy)
+
+
+def unreliability_cost(
+    trajectories: np.ndarray,
+    reliability: np.ndarray,
+    intrinsics: Sequence[float],
+    T_world_camera: np.ndarray,
+) -> np.ndarray:
+    """C_safe per trajectory (K, H, 3) world [m]: the mean of 1 - M over its waypoints in front of
+    the camera, one outside the image reading the nearest border pixel (the training's L_safe,
+    measured on the map the planner was given); 0 for a trajectory with none in front. (K,) in
+    [0, 1]. Over in-image waypoints only, leaving the view would lower the cost: candidates
+    that swerve out of view past a doubted goal were chosen over the approach to it."""
+    tau = project_reliability(trajectories, reliability, intrinsics, T_world_camera, border=True)
+    in_view = np.isfinite(tau)
+    count = in_view.sum(axis=-1)
+    total = np.where(in_view, 1.0 - tau, 0.0).sum(axis=-1)
+    return np.where(count > 0, total / np.maximum(count, 1), 0.0)

@@ -19,9 +19,10 @@ from typing import Any
 import numpy as np
 
 from trustnav_planner.checkpoint import PlannerCheckpoint, load_checkpoint
+from trustnav_planner.costs import project_reliability
 from trustnav_planner.plan import Planner, PlannerConfig
 from trustnav_planner.sampler import SamplerConfig
-from trustnav_schemas.geometry import Pose, quaternion_from_yaw
+from trustnav_schemas.geometry import Intrinsics, Pose, quaternion_from_yaw
 from trustnav_schemas.messages import EsdfMap, Goal, ReliabilityMap, VehicleState
 
 logger = logging.getLogger(__name__)
@@ -29,8 +30,6 @@ logger = logging.getLogger(__name__)
 STAMP = 1_700_000_000_000_000_000
 #: The expert's vehicle radius [m]: a waypoint nearer than this to true geometry is a violation.
 VEHICLE_RADIUS_M = 0.2
-#: Waypoints nearer the camera than this along its axis do not project into the image.
-MIN_PROJECTION_DEPTH_M = 0.1
 
 METHODS = (
     "ours-ego",
@@ -97,7 +96,8 @@ VARIANTS = {
 @dataclass(frozen=True)
 class DiffusionMethod:
     """A row planned by a diffusion checkpoint. esdf: 'full' (reliability map fused: virtual hard
-    obstacles and the soft layer), 'depth' (stereo depth only) or None (no map at all)."""
+    obstacles and the soft layer; candidates also ranked by C_safe on the map), 'depth' (stereo
+    depth only) or None (no map at all)."""
 
     checkpoint: str
     guidance: bool
@@ -152,45 +152,6 @@ def path_metrics(
         "clearance_m": float(d.mean()),
         "violation": float((d < radius_m).mean()),
     }
-
-
-def project_reliability(
-    waypoints: np.ndarray,
-    reliability: np.ndarray,
-    intrinsics: Sequence[float],
-    T_world_camera: np.ndarray,
-) -> np.ndarray:
-    """The reliability map bilinearly sampled where each waypoint projects into the image.
-
-    waypoints (H, 3) world [m]; reliability (h, w) in [0, 1]; intrinsics (fx, fy, cx, cy) [px] at
-    (w, h), pixel centres at integer u, v; T_world_camera (4, 4) optical frame. Returns (H,), NaN
-    for waypoints behind the camera or outside the image."""
-    p = np.asarray(waypoints, dtype=np.float64)
-    T = np.linalg.inv(np.asarray(T_world_camera, dtype=np.float64))
-    cam = p @ T[:3, :3].T + T[:3, 3]
-    fx, fy, cx, cy = (float(v) for v in intrinsics)
-    h, w = reliability.shape
-    z = cam[:, 2]
-    safe_z = np.maximum(z, MIN_PROJECTION_DEPTH_M)
-    u = fx * cam[:, 0] / safe_z + cx
-    v = fy * cam[:, 1] / safe_z + cy
-    inside = (z > MIN_PROJECTION_DEPTH_M) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
-    out = np.full(len(p), math.nan)
-    if not inside.any():
-        return out
-    u, v = u[inside], v[inside]
-    u0 = np.minimum(np.floor(u).astype(int), w - 2) if w > 1 else np.zeros(len(u), int)
-    v0 = np.minimum(np.floor(v).astype(int), h - 2) if h > 1 else np.zeros(len(v), int)
-    u1, v1 = np.minimum(u0 + 1, w - 1), np.minimum(v0 + 1, h - 1)
-    a, b = u - u0, v - v0
-    m = np.asarray(reliability, dtype=np.float64)
-    out[inside] = (
-        m[v0, u0] * (1 - a) * (1 - b)
-        + m[v0, u1] * a * (1 - b)
-        + m[v1, u0] * (1 - a) * b
-        + m[v1, u1] * a * b
-    )
-    return out
 
 
 def evaluate_trajectory(
@@ -263,6 +224,7 @@ def sample_inputs(sample: Any, predictor: Any, mapping_config: Any) -> SampleInp
     )
     goal_world = sample.to_world(np.asarray(sample.goal)[None])[0]
     goal = Goal(stamp_ns=STAMP, goal_id=1, position=tuple(float(v) for v in goal_world))
+    intrinsics = fx, fy, cx, cy = tuple(float(v) for v in sample.intrinsics)
     prediction = predictor.predict(sample.rgb, sample.depth_stereo)
     rel_u8 = np.round(np.clip(prediction.reliability, 0.0, 1.0) * 255).astype(np.uint8)
     reliability = ReliabilityMap(
@@ -276,8 +238,11 @@ def sample_inputs(sample: Any, predictor: Any, mapping_config: Any) -> SampleInp
         reliability_tokens=prediction.reliability_tokens.astype(np.float16),
         reliability_token_grid=prediction.reliability_token_grid,
         model_id=predictor.model_id,
+        intrinsics=Intrinsics(
+            width=rel_u8.shape[1], height=rel_u8.shape[0], fx=fx, fy=fy, cx=cx, cy=cy
+        ),
+        T_world_camera=Pose.from_matrix(sample.T_world_camera),
     )
-    intrinsics = tuple(float(v) for v in sample.intrinsics)
     depth = np.asarray(sample.depth_stereo, dtype=np.float32)
     esdfs = []
     for rel in (rel_u8, None):
@@ -478,6 +443,8 @@ def run_evaluation(
                 warm_start=False,
                 threads=threads,
                 seed=0,
+                # Rows without the reliability map's layers do not rank by it either.
+                w_safe=PlannerConfig.w_safe if spec.esdf == "full" else 0.0,
             ),
             planner_id=method,
         )

@@ -15,7 +15,15 @@ import numpy as np
 import torch
 
 from trustnav_planner.checkpoint import PlannerCheckpoint
-from trustnav_planner.costs import CostTerms, EgoFrame, EsdfGrid, sanitize_layer, trajectory_costs
+from trustnav_planner.costs import (
+    CostTerms,
+    EgoFrame,
+    EsdfGrid,
+    intrinsics_tuple,
+    sanitize_layer,
+    trajectory_costs,
+    unreliability_cost,
+)
 from trustnav_planner.route import route_subgoal
 from trustnav_planner.sampler import Conditioning, CostInputs, GuidedSampler, SamplerConfig
 from trustnav_schemas.concepts import TAU_SOFT
@@ -92,6 +100,15 @@ class PlannerConfig:
     unobserved_grace_m: float = 0.6
     # When no candidate is within max_unobserved_share: those within this of the least share.
     unobserved_slack: float = 0.1
+    # Added to each candidate's cost C when choosing (not guidance): w_safe * C_safe, the mean
+    # of 1 - M over its waypoints in front of the camera that took the reliability map (the
+    # training's L_safe, on the map given; needs the map's camera geometry), and w_unobserved *
+    # its unobserved share (as above). Chosen on the val splits of ds2, ds3 and ds4 (300 samples
+    # each, session 11): from 0 / 0 to 5 / 5, violation 0.69 / 0.88 / 2.74 % -> 0.52 / 0.77 /
+    # 2.47 %, mean teacher reliability 0.934 / 0.941 / 0.876 -> 0.958 / 0.967 / 0.902, goal
+    # 0.487 / 0.508 / 0.648 -> 0.494 / 0.508 / 0.649 m.
+    w_safe: float = 5.0
+    w_unobserved: float = 5.0
     # The flight's known bounds (a room's floor, walls and ceiling) [m], world frame: space
     # outside them joins the hard layer, within the local grid and beyond it, so a wall or a
     # ceiling the camera has not seen still repels the plan.
@@ -102,6 +119,10 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         if isinstance(self.sampler, dict):
             self.sampler = SamplerConfig(**self.sampler)
+        for name in ("w_safe", "w_unobserved"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
         for name in ("max_subgoal_m", "stale_state_s", "stale_esdf_s", "stale_reliability_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -403,13 +424,27 @@ class Planner:
         flyable = within_limits(candidates, self.dt_s, cfg.max_speed_mps, cfg.max_accel_mps2)
         unobserved = self._unobserved_shares(candidates, esdf, start_position)
         seen = None
+        score = costs.total.numpy().astype(np.float64)
         if unobserved is not None:
             # Where every candidate runs into unseen space, those that run least into it.
             limit = max(cfg.max_unobserved_share, float(unobserved.min()) + cfg.unobserved_slack)
             seen = unobserved <= limit
-        chosen = choose_candidate(
-            costs.total.numpy(), clearances, cfg.clearance_margin_m, flyable, seen
-        )
+            score = score + cfg.w_unobserved * unobserved
+        safe = None
+        if cfg.w_safe > 0 and reliability is not None:
+            if reliability.intrinsics is None:
+                warnings.append(
+                    "reliability map carries no camera geometry: candidates not scored on it"
+                )
+            else:
+                safe = unreliability_cost(
+                    candidates,
+                    reliability.as_float(),
+                    intrinsics_tuple(reliability.intrinsics),
+                    reliability.T_world_camera.matrix(),
+                )
+                score = score + cfg.w_safe * safe
+        chosen = choose_candidate(score, clearances, cfg.clearance_margin_m, flyable, seen)
         waypoints = candidates[chosen]
         if not flyable[chosen]:
             warnings.append(
@@ -426,6 +461,9 @@ class Planner:
             terms["route_m"] = route.length_m
         if unobserved is not None:
             terms["unobserved_share"] = float(unobserved[chosen])
+        if safe is not None:
+            terms["safe"] = float(safe[chosen])
+        terms["score"] = float(score[chosen])
         return Trajectory(
             stamp_ns=state.stamp_ns,
             planner=self.planner_id,
@@ -434,7 +472,7 @@ class Planner:
             waypoints=waypoints,
             velocities=velocities,
             candidates=candidates,
-            candidate_costs=costs.total.numpy().astype(np.float32),
+            candidate_costs=score.astype(np.float32),
             chosen=chosen,
             cost_terms=terms,
             inputs=inputs,

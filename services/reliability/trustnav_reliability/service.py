@@ -82,6 +82,8 @@ def to_message(
         reliability_token_grid=prediction.reliability_token_grid,
         model_id=model_id,
         latency_ms=latency_ms,
+        intrinsics=frame.intrinsics,
+        T_world_camera=frame.T_world_camera,
     )
 
 
