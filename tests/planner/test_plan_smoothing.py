@@ -21,3 +21,17 @@ def test_zero_weight_only_pins_the_start():
     points = np.arange(12, dtype=float).reshape(4, 3)
     fitted = smooth_trajectory(points, np.zeros(3), np.zeros(3), 0.1, 0.0)
     assert np.allclose(fitted[0], 0.0) and np.allclose(fitted[1:], points[1:])
+
+
+def test_the_end_weight_keeps_where_the_plan_ends():
+    # C_goal acts on the last waypoint only, so guidance leaves a kink there: a free fit takes
+    # half of it back, the end weight keeps the end where guidance put it.
+    t = np.arange(32) * 0.1
+    sample = np.stack([1.2 * t, np.zeros_like(t), np.full_like(t, 1.5)], axis=1)
+    sample[-1, 1] += 0.3
+    v0 = np.array([1.2, 0.0, 0.0])
+    free = smooth_trajectory(sample, sample[0], v0, 0.1, 20.0)
+    kept = smooth_trajectory(sample, sample[0], v0, 0.1, 20.0, end_weight=1.0)
+    assert np.linalg.norm(free[-1] - sample[-1]) > 0.1
+    assert np.linalg.norm(kept[-1] - sample[-1]) < 0.03
+    assert np.allclose(kept[0], sample[0])

@@ -72,3 +72,23 @@ def test_a_goal_beyond_the_grid_is_not_reached_out_of_the_back_of_the_grid() -> 
     north_east = np.array([20.0, 30.0, 1.5])
     route = route_subgoal(_room(wall_x=4.0), ORIGIN, RES, start, north_east, 0.3, 3.5)
     assert route.reaches_goal and route.subgoal[1] > 5.0
+
+
+def test_a_doorway_under_a_lintel_is_routed_at_the_goals_height() -> None:
+    # A wall at x = 4 m with a doorway over y 3-5 m that is open only below 2 m (a lintel above).
+    solid = np.zeros((80, 80, 30), bool)
+    solid[39:42] = True
+    solid[39:42, 30:50, :20] = False
+    hard = np.minimum(distance_transform_edt(~solid) * RES, 2.0).astype(np.float32)
+    high, goal = np.array([1.0, 4.0, 2.4]), np.array([7.0, 4.0, 1.2])
+    route = route_subgoal(hard, ORIGIN, RES, high, goal, 0.3, 3.5)
+    # At the vehicle's 2.4 m the lintel closes the way; at the goal's 1.2 m it is open.
+    assert route.reaches_goal and route.detour
+    np.testing.assert_allclose(route.subgoal, [4.5, 4.0, 1.2], atol=0.15)
+    # A vehicle already at the doorway's height keeps its own height's route.
+    level = route_subgoal(hard, ORIGIN, RES, np.array([1.0, 4.0, 1.1]), goal, 0.3, 3.5)
+    assert level.reaches_goal and not level.detour
+    # With no way at either height the sub-goal stays the straight one.
+    solid[39:42, 30:50, :20] = True
+    closed = np.minimum(distance_transform_edt(~solid) * RES, 2.0).astype(np.float32)
+    assert not route_subgoal(closed, ORIGIN, RES, high, goal, 0.3, 3.5).reaches_goal

@@ -96,6 +96,9 @@ def test_service_publishes_maps_and_survives_bad_frames(reliability_service, bus
         assert m.image_token_grid == m.reliability_token_grid == (2, 3)
         assert m.reliability_tokens.shape == (6, 64)
         assert m.model_id.startswith("mitb0-depth-")
+        # The frame's camera geometry travels with its map (the planner ranks plans by it).
+        assert m.intrinsics == make_frame(0).intrinsics
+        assert m.T_world_camera == make_frame(0).T_world_camera
         assert maps["uav2"][-1].reliability.shape == (80, 120)
 
         # Too small for the network: rejected with its reason and counted; nothing published.

@@ -64,6 +64,11 @@ class PlannerConfig:
     # (0: publish the raw sample). Sampled waypoints carry residual denoising noise that second
     # differences amplify by 1/dt^2 into accelerations no vehicle flies; the fit keeps the shape.
     smoothing: float = 20.0
+    # How strongly that fit holds each candidate's end point, relative to `smoothing` (0: free).
+    # C_goal acts on the last waypoint only, so guidance leaves a kink there, and the free fit
+    # takes about half of it back. At 1 the test splits' goal distance fell by 0.08 m, but the
+    # mirror_corridor demo took 59-144 s against 32-39 s (session 11, services/planner README).
+    smoothing_end: float = 0.0
     # Within this distance of the goal [m] a minimum-jerk approach that comes to rest on the goal
     # joins the K candidates, scored on the same costs (0: off). The denoiser learned from goals
     # 2-6 m away and overshoots a goal closer than that; the vehicle then circles it.
@@ -133,8 +138,10 @@ class PlannerConfig:
             raise ValueError(f"max_outside_share must be in [0, 1], got {self.max_outside_share}")
         if self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
-        if not (math.isfinite(self.smoothing) and self.smoothing >= 0):
-            raise ValueError(f"smoothing must be finite and >= 0, got {self.smoothing}")
+        for name in ("smoothing", "smoothing_end"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
         if (self.geofence_min is None) != (self.geofence_max is None):
             raise ValueError("geofence_min and geofence_max must be given together")
         if self.geofence_min is not None:
@@ -199,12 +206,18 @@ def shift_plan(
 
 
 def smooth_trajectory(
-    points: np.ndarray, start: np.ndarray, v0: np.ndarray, dt_s: float, weight: float
+    points: np.ndarray,
+    start: np.ndarray,
+    v0: np.ndarray,
+    dt_s: float,
+    weight: float,
+    end_weight: float = 0.0,
 ) -> np.ndarray:
     """Minimum-acceleration fit of (..., H, 3) waypoints: argmin_p ||p - points||^2 +
     weight ||D2 p||^2, with p_0 pinned to the vehicle's ``start`` and p_1 - p_0 drawn to v0 * dt
-    (the plan must start where and how the vehicle is). One linear solve of H unknowns for every
-    trajectory and axis at once."""
+    (the plan must start where and how the vehicle is), and p_H-1 drawn to the sample's end point
+    with ``end_weight`` * weight (the fit smooths the way, it should not move where it ends). One
+    linear solve of H unknowns for every trajectory and axis at once."""
     points = np.asarray(points, dtype=np.float64)
     h = points.shape[-2]
     second = np.zeros((h - 2, h))
@@ -217,6 +230,8 @@ def smooth_trajectory(
     first[0], first[1] = -1.0, 1.0
     lhs += weight * np.outer(first, first)
     rhs += weight * np.outer(first, np.asarray(v0, dtype=np.float64) * dt_s)
+    lhs[-1, -1] += end_weight * weight
+    rhs[..., -1, :] += end_weight * weight * points[..., -1, :]
     lhs[0] = 0.0
     lhs[0, 0] = 1.0
     rhs[..., 0, :] = start
@@ -374,7 +389,12 @@ class Planner:
             # Every candidate is fitted and then judged as fitted (clearance, limits): a raw
             # sample is never flyable, and a fit that cuts a corner is caught by its clearance.
             candidates = smooth_trajectory(
-                candidates, start_position, start_velocity, self.dt_s, cfg.smoothing
+                candidates,
+                start_position,
+                start_velocity,
+                self.dt_s,
+                cfg.smoothing,
+                cfg.smoothing_end,
             ).astype(np.float32)
         costs = result.costs
         # Hand-made candidates the denoiser does not sample well, judged like the sampled ones.

@@ -43,7 +43,8 @@ def route_subgoal(
 ) -> Route | None:
     """The point ``max_subgoal_m`` along the cheapest route from ``start`` to ``goal`` (world, [m])
     around the hard layer's obstacles (signed distance (X, Y, Z) [m], voxel (i, j, k) centred at
-    origin + (i, j, k) * resolution_m), keeping ``radius_m`` clear, at the height of ``start``.
+    origin + (i, j, k) * resolution_m), keeping ``radius_m`` clear, at the height of ``start`` or,
+    where the map has no way there, at the goal's (the sub-goal then at the goal's height).
 
     Cells within ``escape_m`` of the vehicle are passable, so a vehicle inside a virtual obstacle
     can leave it. A goal outside the grid is reached through the grid's border on the goal's side:
@@ -57,42 +58,25 @@ def route_subgoal(
     index = np.rint((start - origin_a) / resolution_m).astype(int)
     if np.any(index < 0) or np.any(index >= hard.shape):
         return None
-    # Blocked where any voxel of the vehicle's height band is closer than its radius.
     band = max(1, math.ceil(radius_m / resolution_m))
-    k0, k1 = max(0, index[2] - band), min(hard.shape[2], index[2] + band + 1)
-    with np.errstate(invalid="ignore"):
-        blocked = ~(np.nan_to_num(hard[:, :, k0:k1], nan=-1.0).min(axis=2) > radius_m)
+    # The vehicle's own height first; where the known map has no way there, the goal's height
+    # (a vehicle that climbed over a glossy floor met a doorway's lintel at 2.4 m and held
+    # in front of it until the demo's timeout, while the doorway was open at the goal's 1.2 m).
+    goal_k = int(np.clip(np.rint((goal[2] - origin_a[2]) / resolution_m), 0, hard.shape[2] - 1))
+
+    def search(level: int):
+        return _search_at(
+            hard, level, band, origin_a, resolution_m, start, goal, radius_m, escape_m
+        )
+
+    level = int(index[2])
+    end, reaches_goal, mcp, blocked = search(level)
+    if not reaches_goal and abs(goal_k - level) > band:
+        found = search(goal_k)
+        if found[1]:
+            level = goal_k
+            end, reaches_goal, mcp, blocked = found
     nx, ny = blocked.shape
-    ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    centres = origin_a[:2] + np.stack([ii, jj], axis=-1) * resolution_m
-    blocked &= np.linalg.norm(centres - start[:2], axis=-1) > escape_m
-    costs = np.where(blocked, np.inf, 1.0)
-    mcp = MCP_Geometric(costs, fully_connected=True)
-    cumulative, _ = mcp.find_costs([(int(index[0]), int(index[1]))])
-    to_goal = np.linalg.norm(centres - goal[:2], axis=-1)
-    reachable = np.isfinite(cumulative)
-    goal_xy = np.rint((goal[:2] - origin_a[:2]) / resolution_m).astype(int)
-    goal_outside = bool(np.any(goal_xy < 0) or goal_xy[0] >= nx or goal_xy[1] >= ny)
-    # Exits: the border cells on the sides the goal lies beyond. From a cell on any other side
-    # the straight rest to the goal would cross the grid again, through whatever blocked the way
-    # inside it (a route out of the back of the grid led the vehicle away from a blocked doorway
-    # and back, in loops).
-    border = np.zeros_like(reachable)
-    border[0, :] |= goal_xy[0] < 0
-    border[-1, :] |= goal_xy[0] >= nx
-    border[:, 0] |= goal_xy[1] < 0
-    border[:, -1] |= goal_xy[1] >= ny
-    if not goal_outside and reachable[goal_xy[0], goal_xy[1]]:
-        end, reaches_goal = (int(goal_xy[0]), int(goal_xy[1])), True
-    elif goal_outside and (reachable & border).any():
-        # Beyond the grid nothing is known: leave through the border cell with the shortest
-        # route + straight rest (the slight extra weight breaks the ties of a free straight line).
-        total = np.where(reachable & border, cumulative * resolution_m + to_goal * 1.001, np.inf)
-        end, reaches_goal = np.unravel_index(int(np.argmin(total)), total.shape), True
-    else:
-        # The known map has no way to the goal: go to the reachable cell nearest it and wait.
-        nearest = np.where(reachable, to_goal, np.inf)
-        end, reaches_goal = np.unravel_index(int(np.argmin(nearest)), nearest.shape), False
     path = np.asarray(mcp.traceback(tuple(int(v) for v in end)), dtype=np.float64)
     points = origin_a[:2] + path * resolution_m
     points[0] = start[:2]
@@ -112,7 +96,7 @@ def route_subgoal(
         xy = points[k - 1] + w * (points[k] - points[k - 1])
     # The height: the goal's, reached in proportion to the way along the route.
     share = target / length if length > 1e-9 else 1.0
-    z = start[2] + share * (goal[2] - start[2])
+    z = start[2] + share * (goal[2] - start[2]) if level == index[2] else goal[2]
     subgoal = np.array([xy[0], xy[1], z])
     straight = goal - start
     distance = float(np.linalg.norm(straight))
@@ -124,10 +108,63 @@ def route_subgoal(
     cells = np.rint((line - origin_a[:2]) / resolution_m).astype(int)
     inside = np.all((cells >= 0) & (cells < np.array([nx, ny])), axis=1)
     straight_blocked = bool(blocked[cells[inside, 0], cells[inside, 1]].any())
-    detour = straight_blocked and reaches_goal
+    # Routed at the goal's height, the straight way at the vehicle's was blocked.
+    detour = (straight_blocked or level != index[2]) and reaches_goal
     return Route(
         subgoal=subgoal if detour else straight_sub,
         length_m=length,
         reaches_goal=reaches_goal,
         detour=detour,
     )
+
+
+def _search_at(
+    hard: np.ndarray,
+    level: int,
+    band: int,
+    origin: np.ndarray,
+    resolution_m: float,
+    start: np.ndarray,
+    goal: np.ndarray,
+    radius_m: float,
+    escape_m: float,
+) -> tuple[tuple[int, int], bool, MCP_Geometric, np.ndarray]:
+    """The cheapest-route search in the height band around voxel layer ``level``: (the route's
+    end cell, whether it reaches the goal, the search to trace it back, the blocked cells)."""
+    # Blocked where any voxel of the height band is closer than the vehicle's radius.
+    k0, k1 = max(0, level - band), min(hard.shape[2], level + band + 1)
+    with np.errstate(invalid="ignore"):
+        blocked = ~(np.nan_to_num(hard[:, :, k0:k1], nan=-1.0).min(axis=2) > radius_m)
+    nx, ny = blocked.shape
+    ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    centres = origin[:2] + np.stack([ii, jj], axis=-1) * resolution_m
+    blocked &= np.linalg.norm(centres - start[:2], axis=-1) > escape_m
+    costs = np.where(blocked, np.inf, 1.0)
+    mcp = MCP_Geometric(costs, fully_connected=True)
+    index = np.rint((start[:2] - origin[:2]) / resolution_m).astype(int)
+    cumulative, _ = mcp.find_costs([(int(index[0]), int(index[1]))])
+    to_goal = np.linalg.norm(centres - goal[:2], axis=-1)
+    reachable = np.isfinite(cumulative)
+    goal_xy = np.rint((goal[:2] - origin[:2]) / resolution_m).astype(int)
+    goal_outside = bool(np.any(goal_xy < 0) or goal_xy[0] >= nx or goal_xy[1] >= ny)
+    # Exits: the border cells on the sides the goal lies beyond. From a cell on any other side
+    # the straight rest to the goal would cross the grid again, through whatever blocked the way
+    # inside it (a route out of the back of the grid led the vehicle away from a blocked doorway
+    # and back, in loops).
+    border = np.zeros_like(reachable)
+    border[0, :] |= goal_xy[0] < 0
+    border[-1, :] |= goal_xy[0] >= nx
+    border[:, 0] |= goal_xy[1] < 0
+    border[:, -1] |= goal_xy[1] >= ny
+    if not goal_outside and reachable[goal_xy[0], goal_xy[1]]:
+        return (int(goal_xy[0]), int(goal_xy[1])), True, mcp, blocked
+    if goal_outside and (reachable & border).any():
+        # Beyond the grid nothing is known: leave through the border cell with the shortest
+        # route + straight rest (the slight extra weight breaks the ties of a free straight line).
+        total = np.where(reachable & border, cumulative * resolution_m + to_goal * 1.001, np.inf)
+        end = np.unravel_index(int(np.argmin(total)), total.shape)
+        return (int(end[0]), int(end[1])), True, mcp, blocked
+    # The known map has no way to the goal: go to the reachable cell nearest it and wait.
+    nearest = np.where(reachable, to_goal, np.inf)
+    end = np.unravel_index(int(np.argmin(nearest)), nearest.shape)
+    return (int(end[0]), int(end[1])), False, mcp, blocked
