@@ -66,9 +66,12 @@ class PlannerConfig:
     smoothing: float = 20.0
     # How strongly that fit holds each candidate's end point, relative to `smoothing` (0: free).
     # C_goal acts on the last waypoint only, so guidance leaves a kink there, and the free fit
-    # takes about half of it back. At 1 the test splits' goal distance fell by 0.08 m, but the
-    # mirror_corridor demo took 59-144 s against 32-39 s (session 11, services/planner README).
-    smoothing_end: float = 0.0
+    # took about half of it back. Val (ds2 / ds3 / ds4, 300 samples each, session 11), 0 -> 0.3:
+    # goal 0.494 / 0.508 / 0.649 -> 0.407 / 0.442 / 0.569 m, violation 0.52 / 0.77 / 2.47 ->
+    # 0.28 / 0.88 / 2.46 %, mean reliability 0.958 / 0.967 / 0.902 -> 0.951 / 0.966 / 0.885. At 1
+    # (goal 0.394 / 0.439 / 0.555 m) the mirror_corridor demo took 59-144 s, at 0.3 37-51 s, at 0
+    # 27-39 s (likely, not verified: plans ending where guidance put them reach into its doorway).
+    smoothing_end: float = 0.3
     # Within this distance of the goal [m] a minimum-jerk approach that comes to rest on the goal
     # joins the K candidates, scored on the same costs (0: off). The denoiser learned from goals
     # 2-6 m away and overshoots a goal closer than that; the vehicle then circles it.
