@@ -259,6 +259,13 @@ def demo(
             "--kill", help="SERVICE@SECONDS: kill a service mid-flight (resilience check)"
         ),
     ] = None,
+    min_free_gb: Annotated[
+        float,
+        typer.Option(
+            "--min-free-gb",
+            help="refuse to fly with less disk free than this for the recording (0: no check)",
+        ),
+    ] = 2.0,
 ) -> None:
     """Fly the whole stack through a simulated warehouse with glass and mirrors: router, sim vehicle,
     sim camera, reliability, mapping, planner, gateway and recorder as separate processes; arm, take
@@ -283,6 +290,7 @@ def demo(
         timeout_s=timeout,
         camera_rate_hz=camera_rate,
         kill=kills,
+        min_free_gb=min_free_gb,
     )
     try:
         summaries = run_demo(config, progress=lambda text: typer.secho(text, err=True, fg="cyan"))

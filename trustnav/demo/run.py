@@ -54,6 +54,25 @@ class DemoConfig:
     startup_timeout_s: float = 120.0
     kill: list[tuple[str, float]] = field(default_factory=list)
     port: int | None = None
+    # The recording of a 240 s flight reached 1.3 GB (session 11); a full disk crashed the
+    # report after the flight. 0: no check.
+    min_free_gb: float = 2.0
+
+
+def check_free_space(run_dir: Path, min_free_gb: float) -> None:
+    """Refuse to start a flight whose recording may not fit: DemoError when the file system of
+    ``run_dir`` has less than ``min_free_gb`` free."""
+    import shutil
+
+    if min_free_gb <= 0:
+        return
+    free_gb = shutil.disk_usage(run_dir).free / 1e9
+    if free_gb < min_free_gb:
+        raise DemoError(
+            f"only {free_gb:.1f} GB free under {run_dir}, the demo wants {min_free_gb:.1f} GB "
+            "(a flight's recording reaches 1.3 GB): free some space, e.g. old runs/, or pass "
+            "--min-free-gb 0"
+        )
 
 
 def _free_port() -> int:
@@ -320,6 +339,7 @@ def run_demo(config: DemoConfig, progress=print) -> list[dict]:
             )
     run_dir = config.out_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     run_dir.mkdir(parents=True, exist_ok=True)
+    check_free_space(run_dir, config.min_free_gb)
     scene_path = run_dir / "scene.json"
     save_scene(scene, scene_path)
     namespaces = _namespaces(config.vehicles)
