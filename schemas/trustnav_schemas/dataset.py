@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from trustnav_schemas.geometry import Intrinsics, Pose
+
 logger = logging.getLogger(__name__)
 
 FORMAT_NAME = "trustnav-dataset"
@@ -230,6 +232,14 @@ class DatasetSample:
         """(N, 3) ego-frame points -> (N, 3) world ENU."""
         p = np.asarray(points_ego, dtype=np.float64)
         return p @ self.T_world_ego[:3, :3].T + self.T_world_ego[:3, 3]
+
+    def camera_geometry(self) -> tuple[Intrinsics, Pose]:
+        """The left camera as bus messages carry it: intrinsics at the sample's image size and
+        its optical frame in the world."""
+        fx, fy, cx, cy = (float(v) for v in self.intrinsics)
+        height, width = self.rgb.shape[:2]
+        intrinsics = Intrinsics(width=width, height=height, fx=fx, fy=fy, cx=cx, cy=cy)
+        return intrinsics, Pose.from_matrix(self.T_world_camera)
 
     def as_dict(self) -> dict[str, Any]:
         return {name: getattr(self, name) for name in SAMPLE_FIELDS}

@@ -65,6 +65,11 @@ def test_samples_follow_the_format_and_the_expert_is_safe(tiny):
         # The camera sits at the start pose and looks along the ego x axis.
         assert np.allclose(sample.T_world_camera[:3, 3], sample.start_position)
         assert np.allclose(sample.T_world_camera[:3, 2], sample.T_world_ego[:3, 0])
+        # ... and is the same camera as bus messages carry it.
+        camera, camera_pose = sample.camera_geometry()
+        assert (camera.width, camera.height) == (64, 48)
+        assert np.allclose((camera.fx, camera.fy, camera.cx, camera.cy), sample.intrinsics)
+        assert np.allclose(camera_pose.matrix(), sample.T_world_camera)
         # The expert trajectory keeps the vehicle radius from the TRUE geometry (glass solid).
         scene = load_scene(dataset.scene_file(sample.scene_id))
         truth = TrueDistanceField(scene, cell_m=1e3)  # one group: exact, independent of grouping

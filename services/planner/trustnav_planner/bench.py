@@ -226,6 +226,7 @@ def _sample_inputs(
     mc = checkpoint.model.config
     grid = (8, 10) if mc.n_reliability_tokens == 80 else (1, mc.n_reliability_tokens)
     side = round(mc.reliability_token_dim**0.5)
+    camera, camera_pose = sample.camera_geometry()
     rel = ReliabilityMap(
         stamp_ns=STAMP,
         camera="eval",
@@ -237,12 +238,8 @@ def _sample_inputs(
         reliability_tokens=reliability_patch_tokens(sample.teacher, grid, side).astype(np.float16),
         reliability_token_grid=grid,
         model_id="teacher",
-        intrinsics=Intrinsics(
-            width=sample.teacher.shape[1],
-            height=sample.teacher.shape[0],
-            **dict(zip(("fx", "fy", "cx", "cy"), map(float, sample.intrinsics), strict=True)),
-        ),
-        T_world_camera=Pose.from_matrix(sample.T_world_camera),
+        intrinsics=camera,
+        T_world_camera=camera_pose,
     )
     return state, goal, esdf, rel
 

@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 
 from trustnav_planner.checkpoint import PlannerCheckpoint, load_checkpoint
-from trustnav_planner.costs import project_reliability
+from trustnav_planner.costs import intrinsics_tuple, project_reliability
 from trustnav_planner.plan import Planner, PlannerConfig
 from trustnav_planner.sampler import SamplerConfig
-from trustnav_schemas.geometry import Intrinsics, Pose, quaternion_from_yaw
+from trustnav_schemas.geometry import Pose, quaternion_from_yaw
 from trustnav_schemas.messages import EsdfMap, Goal, ReliabilityMap, VehicleState
 
 logger = logging.getLogger(__name__)
@@ -224,7 +224,7 @@ def sample_inputs(sample: Any, predictor: Any, mapping_config: Any) -> SampleInp
     )
     goal_world = sample.to_world(np.asarray(sample.goal)[None])[0]
     goal = Goal(stamp_ns=STAMP, goal_id=1, position=tuple(float(v) for v in goal_world))
-    intrinsics = fx, fy, cx, cy = tuple(float(v) for v in sample.intrinsics)
+    camera, camera_pose = sample.camera_geometry()
     prediction = predictor.predict(sample.rgb, sample.depth_stereo)
     rel_u8 = np.round(np.clip(prediction.reliability, 0.0, 1.0) * 255).astype(np.uint8)
     reliability = ReliabilityMap(
@@ -238,11 +238,10 @@ def sample_inputs(sample: Any, predictor: Any, mapping_config: Any) -> SampleInp
         reliability_tokens=prediction.reliability_tokens.astype(np.float16),
         reliability_token_grid=prediction.reliability_token_grid,
         model_id=predictor.model_id,
-        intrinsics=Intrinsics(
-            width=rel_u8.shape[1], height=rel_u8.shape[0], fx=fx, fy=fy, cx=cx, cy=cy
-        ),
-        T_world_camera=Pose.from_matrix(sample.T_world_camera),
+        intrinsics=camera,
+        T_world_camera=camera_pose,
     )
+    intrinsics = intrinsics_tuple(camera)
     depth = np.asarray(sample.depth_stereo, dtype=np.float32)
     esdfs = []
     for rel in (rel_u8, None):
