@@ -174,28 +174,62 @@ def test_points_outside_the_grid_change_nothing():
     assert np.count_nonzero(fused.hard) == 2 and not fused._evidence.any()
 
 
-def test_a_ray_no_surface_bounds_leaves_space_seen_free_free():
+def _single_point_map() -> tuple[MappingConfig, FusedMap, np.ndarray, int]:
     config = MappingConfig()
     fused = FusedMap(config)
     point = np.array([[1.05, 1.05, 1.05]], dtype=np.float32)
-    empty = np.zeros((0, 3), np.float32)
     fused.ensure_contains(np.zeros(3, dtype=np.int64), np.array(config.local_shape))
+    return config, fused, point, int(fused.flat_index(point)[0])
+
+
+_EMPTY = np.zeros((0, 3), np.float32)
+
+
+def _seen_free(point: np.ndarray) -> Observation:
+    return Observation(np.zeros(3, np.float32), _EMPTY, _EMPTY, _EMPTY, point, {})
+
+
+def _virtual(point: np.ndarray, is_guess: bool) -> Observation:
+    flag = np.array([is_guess])
+    return Observation(np.zeros(3, np.float32), _EMPTY, point, _EMPTY, _EMPTY, {}, flag, flag[:0])
+
+
+def test_a_guess_leaves_space_seen_free_free():
+    config, fused, point, cell = _single_point_map()
     for stamp in (1.0, 2.0):  # seen empty twice through reliable pixels
-        fused.integrate(Observation(np.zeros(3, np.float32), empty, empty, empty, point, {}), stamp)
-    cell = fused.flat_index(point)
+        fused.integrate(_seen_free(point), stamp)
     assert fused.hard.reshape(-1)[cell] == pytest.approx(-2 * config.log_odds_miss)
-
-    def guess(is_open: bool) -> Observation:
-        flag = np.array([is_open])
-        return Observation(np.zeros(3, np.float32), empty, point, empty, empty, {}, flag, flag[:0])
-
-    fused.integrate(guess(is_open=True), 3.0)
+    fused.integrate(_virtual(point, is_guess=True), 3.0)
     assert fused.hard.reshape(-1)[cell] == pytest.approx(-2 * config.log_odds_miss)
-    fused.integrate(guess(is_open=False), 4.0)  # a slab a seen surface bounds still marks it
+    fused.integrate(
+        _virtual(point, is_guess=False), 4.0
+    )  # a slab about a seen plane still marks it
     assert fused.hard.reshape(-1)[cell] > -2 * config.log_odds_miss
-    paper = FusedMap(MappingConfig(open_ray_free_below=None))
+    paper = FusedMap(MappingConfig(guess_free_below=None))
     paper.cells[:] = fused.cells
     paper.origin_index = fused.origin_index
     before = paper.hard.reshape(-1)[cell].copy()
-    paper.integrate(guess(is_open=True), 5.0)
+    paper.integrate(_virtual(point, is_guess=True), 5.0)
     assert paper.hard.reshape(-1)[cell] > before
+
+
+def test_one_look_at_free_space_clears_a_guess_but_not_a_slab():
+    config, fused, point, cell = _single_point_map()
+    fused.integrate(_virtual(point, is_guess=True), 1.0)
+    assert fused.window(fused.origin_index, fused.shape)[0].reshape(-1)[cell]  # an obstacle
+    fused.integrate(_seen_free(point), 2.0)
+    assert fused.hard.reshape(-1)[cell] < config.occupied_above  # free again
+    slab = FusedMap(config)
+    slab.ensure_contains(np.zeros(3, dtype=np.int64), np.array(config.local_shape))
+    slab.integrate(_virtual(point, is_guess=False), 1.0)
+    slab.integrate(_seen_free(point), 2.0)
+    assert slab.hard.reshape(-1)[cell] > config.occupied_above  # still an obstacle
+    # A guess and a slab point in one voxel in one frame: the slab's evidence counts.
+    both = FusedMap(config)
+    both.ensure_contains(np.zeros(3, dtype=np.int64), np.array(config.local_shape))
+    two = np.repeat(point, 2, axis=0)
+    flags = np.array([True, False])
+    both.integrate(
+        Observation(np.zeros(3, np.float32), _EMPTY, two, _EMPTY, _EMPTY, {}, flags), 1.0
+    )
+    assert both.hard.reshape(-1)[cell] == pytest.approx(config.log_odds_hit * config.weight_virtual)

@@ -9,6 +9,7 @@ from trustnav_mapping.observation import (
     fit_plane,
     observe,
     ray_strides,
+    reading_ends,
     unreliable_regions,
     virtual_depth_ranges,
     virtual_start_depths,
@@ -54,12 +55,16 @@ def test_two_stages_split_pixels_by_thresholds():
         "reliable": 32 * h,
         "invalid_depth": 0,
     }
-    # Virtual points lie on the rays of their pixels (x < 0 for the left columns) at every depth.
+    # Virtual points lie on the rays of their pixels (x < 0 for the left columns) at every depth
+    # from near_m (the regions touch the image edge) to just past their pixels' reading (2 m).
+    end = 2.0 + config.plane_tolerance_m + 4 * config.plane_tolerance_per_m2
+    end += config.plane_thickness_m
     for cloud in (obs.virtual_hard, obs.virtual_soft):
         assert len(cloud) > 0
         assert cloud[:, 2].min() == pytest.approx(config.near_m)
-        assert cloud[:, 2].max() == pytest.approx(config.far_m)
+        assert 2.0 <= cloud[:, 2].max() <= end
         assert np.all(cloud[:, 0] < 0)
+        assert np.all(np.diff(np.unique(cloud[:, 2])) <= config.resolution_m + 1e-5)
     assert obs.virtual_hard[:, 0].max() < obs.virtual_soft[:, 0].max()
     # Only reliable pixels carve, and never past surface_margin_m short of the surface.
     assert np.all(obs.free_points[:, 0] > -1e-6)
@@ -139,6 +144,29 @@ def test_virtual_points_begin_before_the_surface_around_their_region():
     assert paper.virtual_hard[:, 2].min() == pytest.approx(0.3)
 
 
+@pytest.mark.parametrize("virtual_start", ["border", "plane"])
+def test_virtual_points_end_just_past_the_reading_where_no_slab_bounds_them(virtual_start):
+    depth, m = _window_scene()
+    depth[:24] = 3.5  # the wall above the window steps back: its ring is not one plane
+    depth[16:32, 20:44] = 4.0  # through the pane the sensor reads a wall behind it
+    depth[16:24, 20:44] = np.nan  # and nothing in the pane's upper half
+    config = MappingConfig(virtual_start=virtual_start)
+    K = intrinsics_for(64, 48)
+    obs = observe(config, depth, K, np.eye(4), m)
+    _, v = _pixels(obs.virtual_hard, K, np.eye(4))
+    z = obs.virtual_hard[:, 2]
+    end = 4.0 + config.plane_tolerance_m + 16 * config.plane_tolerance_per_m2
+    end += config.plane_thickness_m
+    lower = v >= 24
+    assert 4.0 <= z[lower].max() <= end + 1e-5  # the pane (3 to 3.5 m) lies well inside
+    assert z[lower].min() == pytest.approx(3.0 - config.virtual_margin_m)
+    assert z[~lower].max() == pytest.approx(config.far_m)  # no reading: no bound
+    assert obs.hard_guess.all()
+    far = observe(config.model_copy(update={"virtual_end": "far"}), depth, K, np.eye(4), m)
+    assert far.virtual_hard[:, 2].max() == pytest.approx(config.far_m)
+    assert len(far.virtual_hard) > len(obs.virtual_hard)
+
+
 def test_each_column_reads_its_own_border_of_an_oblique_wall():
     h, w = 48, 64
     # A wall whose depth grows from 2 m (left) to 5 m (right), a mirror across the middle.
@@ -190,7 +218,7 @@ def test_a_region_in_a_plane_becomes_a_slab_about_that_plane():
     z = obs.virtual_hard[:, 2]
     assert z.min() >= 3.0 - config.plane_margin_m - 1e-4
     assert z.max() <= 3.0 + config.plane_thickness_m + 1e-4
-    assert len(z) and not obs.hard_open.any()
+    assert len(z) and not obs.hard_guess.any()  # placed by the slab, no guess
 
 
 def _floor_view(w: int = 64, h: int = 48):
@@ -267,10 +295,13 @@ def test_regions_whose_ring_is_not_one_plane_keep_the_border_rule():
     unreliable = m <= 0.6
     trusted = ~unreliable
     config = MappingConfig()
-    start, end = virtual_depth_ranges(config, depth, intrinsics_for(64, 48), 1, unreliable, trusted)
+    start, end, slab = virtual_depth_ranges(
+        config, depth, intrinsics_for(64, 48), 1, unreliable, trusted
+    )
     border = virtual_start_depths(depth, unreliable, trusted, 0.3, 0.5, 3)
     np.testing.assert_allclose(start[unreliable], border[unreliable])
-    assert np.all(np.isinf(end[unreliable]))
+    np.testing.assert_allclose(end[unreliable], reading_ends(config, depth)[unreliable])
+    assert not slab[unreliable].any()  # guesses
 
 
 def _glossy_floor_view(w: int = 64, h: int = 48):
@@ -348,7 +379,7 @@ def test_a_one_pixel_region_keeps_its_surface_on_the_region_grid():
         unreliable = np.zeros(depth.shape, dtype=bool)
         unreliable[10:30, column] = True
         config = MappingConfig(virtual_start="border", region_cell_px=2)
-        start, _ = virtual_depth_ranges(
+        start, _, _ = virtual_depth_ranges(
             config, depth, intrinsics_for(64, 48), 1, unreliable, ~unreliable
         )
         assert np.allclose(start[unreliable], 2.0 - config.virtual_margin_m)

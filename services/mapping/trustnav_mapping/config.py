@@ -69,6 +69,13 @@ class MappingConfig(BaseModel):
         "region (plane_margin_m in front, plane_thickness_m behind), 'border' where the ring "
         "is not one plane",
     )
+    virtual_end: Literal["reading", "far"] = Field(
+        "reading",
+        description="'border' and 'plane': where the virtual points of an unreliable pixel no "
+        "slab bounds end: 'reading' plane_thickness_m (plus the stereo tolerance) past the "
+        "pixel's own depth reading, which glass, mirrors and glossy floors put behind the "
+        "surface that fooled the sensor; far_m where it has none. 'far': always far_m (the paper)",
+    )
     virtual_margin_m: float = Field(
         0.5, ge=0.0, description="'border' start: this far before the surrounding surface [m]"
     )
@@ -131,12 +138,20 @@ class MappingConfig(BaseModel):
     weight_depth: float = Field(1.0, gt=0.0, description="hit weight of a measured depth point")
     weight_virtual: float = Field(1.0, gt=0.0, description="hit weight of a virtual hard point")
     weight_soft: float = Field(1.0, gt=0.0, description="hit weight of a soft-layer point")
-    open_ray_free_below: float | None = Field(
+    weight_guess: float = Field(
+        0.4,
+        gt=0.0,
+        description="hit weight factor of a guessed virtual point (one no slab places: the "
+        "border and near rules say only that something may lie along its ray): one look at the "
+        "voxel's free space through reliable pixels clears it (0.4 x log_odds_hit < "
+        "log_odds_miss). A guess still marks its voxel in the frame that makes it; 1: as strong "
+        "as any other evidence",
+    )
+    guess_free_below: float | None = Field(
         -0.8,
-        description="a virtual point on a ray no seen surface bounds (it begins at near_m) "
-        "leaves a voxel the map holds at or below this log-odds free (-0.8: seen empty through "
-        "reliable pixels twice more than solid); None: such points mark every voxel, as the "
-        "paper's rule does",
+        description="a guessed virtual point (see weight_guess) leaves a voxel the map holds at "
+        "or below this log-odds free (-0.8: seen empty through reliable pixels twice more than "
+        "solid); None: every virtual point marks its voxel, as the paper's rule does",
     )
     surface_margin_m: float = Field(
         0.15, ge=0.0, description="free-space carving stops this short of the measured depth [m]"

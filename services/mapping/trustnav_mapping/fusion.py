@@ -16,6 +16,8 @@ from trustnav_mapping.observation import Observation
 log = logging.getLogger(__name__)
 
 NEVER = np.float32(-np.inf)
+#: evidence codes, in order of precedence (a frame gives each voxel its highest one)
+_FREE, _SOFT_GUESS, _SOFT, _HARD_GUESS, _HARD, _DEPTH = range(1, 7)
 #: a cell nothing is known about: hard and soft log-odds 0, never seen
 UNKNOWN = np.array([0.0, 0.0, NEVER], dtype=np.float32)
 
@@ -129,46 +131,28 @@ class FusedMap:
         self, obs: Observation, stamp_s: float, vehicle: np.ndarray | None = None
     ) -> None:
         """Fold one frame in. Each touched voxel takes the frame's strongest evidence about it, once:
-        a depth hit, else a virtual hard hit, else a soft hit, else a free-space miss; so a frame
-        never clears what it also sees as solid, and a voxel crossed by many rays moves once.
-        vehicle: where it is [m, world], for decay; None: the camera."""
-        c = self.config
+        a depth hit, else a virtual hard hit, else a soft hit (in each virtual layer a slab's point
+        before a guess, Observation.hard_guess), else a free-space miss; so a frame never clears what it
+        also sees as solid, and a voxel crossed by many rays moves once. vehicle: where it is
+        [m, world], for decay; None: the camera."""
         evidence = self._evidence
-        # Later writes win: the order of the clouds is the order of precedence. Points outside
+        # Later writes win: the order of the codes is the order of precedence. Points outside
         # the grid all write one spare byte past its end, cleared again before the scan.
         spare = self.cells[..., 0].size
-        clouds = (
-            (obs.free_points, None, 0),
-            (obs.virtual_soft, obs.soft_open, 1),
-            (obs.virtual_hard, obs.hard_open, 0),
-            (obs.depth_points, None, 0),
-        )
-        for code, (cloud, is_open, layer) in enumerate(clouds, start=1):
-            if len(cloud) and self.origin_index is not None:
-                index = self._cell_index(cloud, spare, clamp=False)
-                if is_open is not None and c.open_ray_free_below is not None:
-                    index = self._drop_known_free(index, is_open, layer, spare)
-                evidence[index] = code
+        if self.origin_index is not None:
+            self._mark(obs.free_points, _FREE, spare)
+            self._mark_virtual(obs.virtual_soft, obs.soft_guess, 1, (_SOFT_GUESS, _SOFT), spare)
+            self._mark_virtual(obs.virtual_hard, obs.hard_guess, 0, (_HARD_GUESS, _HARD), spare)
+            self._mark(obs.depth_points, _DEPTH, spare)
         evidence[spare] = 0
         touched = _nonzero_bytes(evidence)  # unique and sorted: the updates below run in order
         codes = evidence[touched]
         evidence[touched] = 0
-        # Change of each cell (hard log-odds, soft log-odds, last seen) per evidence code 0..4.
-        table = np.array(
-            [
-                [0.0, 0.0, 0.0],
-                [-c.log_odds_miss, -c.log_odds_miss, 0.0],
-                [0.0, c.log_odds_hit * c.weight_soft, 0.0],
-                [c.log_odds_hit * c.weight_virtual, 0.0, 0.0],
-                [c.log_odds_hit * c.weight_depth, 0.0, 0.0],
-            ],
-            dtype=np.float32,
-        )
         cells = self.cells.reshape(-1, 3)
         current = np.take(cells, touched, axis=0)
         # Whole contiguous rows: strided column updates and np.clip are several times slower,
         # and so is a bound broadcast along rows of three (1.8 against 0.2 ms for 120k cells).
-        current += np.take(table, codes, axis=0)
+        current += np.take(self._changes(), codes, axis=0)
         low, high = self._log_odds_bounds(len(current))
         flat = current.reshape(-1)
         np.minimum(flat, high, out=flat)
@@ -178,6 +162,52 @@ class FusedMap:
         cell = np.dtype((np.void, cells.itemsize * 3))
         cells.view(cell).reshape(-1)[touched] = current.view(cell).reshape(-1)
         self.decay(stamp_s, obs.camera_position if vehicle is None else vehicle)
+
+    def _changes(self) -> np.ndarray:
+        """float32 (7, 3): the change of a cell (hard log-odds, soft log-odds, last seen) per
+        evidence code (_FREE .. _DEPTH; 0 = none)."""
+        c = self.config
+        hit, guess = c.log_odds_hit, c.log_odds_hit * c.weight_guess
+        return np.array(
+            [
+                [0.0, 0.0, 0.0],
+                [-c.log_odds_miss, -c.log_odds_miss, 0.0],
+                [0.0, guess * c.weight_soft, 0.0],
+                [0.0, hit * c.weight_soft, 0.0],
+                [guess * c.weight_virtual, 0.0, 0.0],
+                [hit * c.weight_virtual, 0.0, 0.0],
+                [hit * c.weight_depth, 0.0, 0.0],
+            ],
+            dtype=np.float32,
+        )
+
+    def _mark(self, cloud: np.ndarray, code: int, spare: int) -> None:
+        """Write ``code`` into the evidence byte of every cell a point of ``cloud`` lies in."""
+        if len(cloud):
+            self._evidence[self._cell_index(cloud, spare, clamp=False)] = code
+
+    def _mark_virtual(
+        self,
+        cloud: np.ndarray,
+        is_guess: np.ndarray | None,
+        layer: int,
+        codes: tuple[int, int],
+        spare: int,
+    ) -> None:
+        """Mark a virtual cloud of ``layer``: its guesses (is_guess, Observation.hard_guess; None:
+        none are) with codes[0], the points a slab placed with codes[1], which overrides it."""
+        if not len(cloud):
+            return
+        guess, slab = codes
+        index = self._cell_index(cloud, spare, clamp=False)
+        if is_guess is None:
+            self._evidence[index] = slab
+            return
+        if self.config.guess_free_below is not None:
+            keep = ~self._known_free(index, is_guess, layer, spare)
+            index, is_guess = index[keep], is_guess[keep]
+        self._evidence[index[is_guess]] = guess
+        self._evidence[index[~is_guess]] = slab
 
     def _log_odds_bounds(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """(low, high) float32 (3 n,): the log-odds limits of n cells laid out as ``cells`` (the
@@ -190,18 +220,18 @@ class FusedMap:
             self._bounds = (np.tile(low, rows), np.tile(high, rows))
         return self._bounds[0][: 3 * n], self._bounds[1][: 3 * n]
 
-    def _drop_known_free(
-        self, index: np.ndarray, is_open: np.ndarray, layer: int, spare: int
+    def _known_free(
+        self, index: np.ndarray, is_guess: np.ndarray, layer: int, spare: int
     ) -> np.ndarray:
-        """The cell indices of a virtual cloud less those of open-ray points (is_open) in cells
-        the map holds as free (log-odds of ``layer`` at or below config.open_ray_free_below): a ray no
-        seen surface bounds says only that something may lie along it, and space seen empty
-        through reliable pixels before says where it does not."""
-        candidate = is_open & (index != spare)
+        """bool per point of a virtual cloud (cell ``index``): a guess (is_guess) in a cell the
+        map holds as free (log-odds of ``layer`` at or below config.guess_free_below). A guess
+        says only that something may lie along its ray, and space seen empty through reliable
+        pixels before says where it does not."""
+        candidate = is_guess & (index != spare)
         value = self.cells.reshape(-1, 3)[index[candidate], layer]
-        drop = np.zeros(len(index), dtype=bool)
-        drop[candidate] = value <= np.float32(self.config.open_ray_free_below)
-        return index[~drop]
+        known = np.zeros(len(index), dtype=bool)
+        known[candidate] = value <= np.float32(self.config.guess_free_below)
+        return known
 
     def decay(self, now_s: float, vehicle: np.ndarray | None = None) -> None:
         """Forget voxels last observed more than decay_s ago, except those within decay_keep_m of

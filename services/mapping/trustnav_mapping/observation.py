@@ -6,13 +6,17 @@ go to the soft layer the same way; only pixels with M > tau_s (or every pixel wh
 given) may carve free space, so an unreliable reading never clears an obstacle. By default
 (virtual_start="plane") a region's virtual points fill a slab about the plane of the surface
 around it (plane_slabs) or about a glossy floor (floor_reflection_slabs), and elsewhere begin
-shortly before that surface (virtual_start_depths) rather than at the camera.
+shortly before that surface (virtual_start_depths) rather than at the camera, and end shortly
+past the pixel's own reading (reading_ends). Only a slab places its points; the other rules say
+where something may lie along a ray, and their points are guesses (Observation.hard_guess) that
+free space seen through reliable pixels overrules in the fused map.
 """
 
 from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -39,10 +43,11 @@ class Observation:
     free_points: np.ndarray
     #: pixels (after striding) per class: "hard", "soft", "reliable", "invalid_depth"
     pixel_counts: dict[str, int]
-    #: bool (N,) per virtual point: on a ray that no seen surface bounds (it begins at near_m), a
-    #: guess the map's free space may overrule (FusedMap.integrate); None = none are
-    hard_open: np.ndarray | None = None
-    soft_open: np.ndarray | None = None
+    #: bool (N,) per virtual point: a guess, placed by a rule that says only that something may lie
+    #: along its ray (the border and near rules), not by a slab about a seen plane; free space
+    #: seen through reliable pixels overrules it (FusedMap.integrate). None = none are
+    hard_guess: np.ndarray | None = None
+    soft_guess: np.ndarray | None = None
 
 
 def reliability_as_float(reliability: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -118,31 +123,32 @@ def observe(
     )
     to_world = camera_to_world_rows(T)
     virtual_hard = virtual_soft = free = np.zeros((0, 3), dtype=np.float32)
-    hard_open = soft_open = np.zeros(0, dtype=bool)
+    hard_guess = soft_guess = np.zeros(0, dtype=bool)
     if m is not None:
         code = np.take(
             (hard.view(np.uint8) | (soft.view(np.uint8) << 1)).reshape(-1), samples.pixel
         )
         virtual = np.flatnonzero(code)
-        is_open = np.ones(len(virtual), dtype=bool)
+        is_guess = np.ones(len(virtual), dtype=bool)
         if config.virtual_start != "near":
-            start, end = virtual_depth_ranges(
+            ranges = virtual_depth_ranges(
                 config, d, intrinsics, base, hard | soft, reliable & finite, T
             )
             # Samples before their region's surface (or past its slab) are no evidence.
             pixel = np.take(samples.pixel, virtual)
             sample_depth = np.take(samples.depth, virtual)
-            pixel_start = np.take(start.reshape(-1), pixel)
-            keep = sample_depth >= pixel_start
-            if end is not None:
-                keep &= sample_depth <= np.take(end.reshape(-1), pixel)
-            # A ray no surface bounds: its points begin at near_m.
-            is_open = (pixel_start <= np.float32(config.near_m))[keep]
+            keep = sample_depth >= np.take(ranges.start.reshape(-1), pixel)
+            if ranges.end is not None:
+                keep &= sample_depth <= np.take(ranges.end.reshape(-1), pixel)
             virtual = virtual[keep]
+            if ranges.slab is not None:
+                is_guess = ~np.take(ranges.slab.reshape(-1), pixel[keep])
+            else:
+                is_guess = is_guess[keep]
         kind = np.take(code, virtual)
         virtual_hard = samples.points(virtual[kind == 1], to_world)
         virtual_soft = samples.points(virtual[kind == 2], to_world)
-        hard_open, soft_open = is_open[kind == 1], is_open[kind == 2]
+        hard_guess, soft_guess = is_guess[kind == 1], is_guess[kind == 2]
     if clear_free_space:
         # Carve up to a margin short of the surface, or to far_m for longer readings.
         limit = np.minimum(d - np.float32(config.surface_margin_m), np.float32(config.far_m))
@@ -161,9 +167,20 @@ def observe(
             "reliable": int(reliable.sum()),
             "invalid_depth": int((~finite).sum()),
         },
-        hard_open=hard_open,
-        soft_open=soft_open,
+        hard_guess=hard_guess,
+        soft_guess=soft_guess,
     )
+
+
+class VirtualRanges(NamedTuple):
+    """Where each pixel's virtual points lie along its ray, on the base grid: between the
+    z-depths start and end [m] (float32 (h, w); end None: far_m everywhere); slab bool (h, w)
+    where a slab about a seen plane or the floor places them (None: nowhere), elsewhere the
+    points are guesses."""
+
+    start: np.ndarray
+    end: np.ndarray | None
+    slab: np.ndarray | None
 
 
 def virtual_depth_ranges(
@@ -174,12 +191,11 @@ def virtual_depth_ranges(
     unreliable: np.ndarray,
     trusted: np.ndarray,
     T_world_camera: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """(start, end) float32 (h, w): the z-depths [m] between which each pixel's virtual points
-    lie on the base grid (depth = subsample(image, base)); end None means far_m everywhere.
-    'border': virtual_start_depths. 'plane': floor_slabs where a glossy floor is seen, else
-    plane_slabs where a region's ring is one plane, else 'border'. T_world_camera: the camera
-    pose (None: no floor rule).
+) -> VirtualRanges:
+    """Where each pixel's virtual points lie on the base grid (depth = subsample(image, base)).
+    'border': from virtual_start_depths to reading_ends. 'plane': floor_slabs where a glossy
+    floor is seen, else plane_slabs where a region's ring is one plane, else 'border'.
+    T_world_camera: the camera pose (None: no floor rule).
 
     The region rules (labels, rings, plane fits, the floor test) decide what each region is (its
     surface depth, its plane, whether a pixel looks at the floor); each pixel's slab is then
@@ -210,8 +226,11 @@ def virtual_depth_ranges(
         ]
 
     start = spread(start)
-    if config.virtual_start != "plane" or regions.count == 0:
-        return start, None
+    if regions.count == 0:
+        return VirtualRanges(start, None, None)
+    reading_end = reading_ends(config, depth)
+    if config.virtual_start != "plane":
+        return VirtualRanges(start, reading_end, None)
     rays = _GridRays.of_grid(intrinsics, depth.shape, base)
     planes = region_planes(config, cell_depth, rays.subsample(factor), regions)
     slab_start, slab_end = plane_slabs(
@@ -234,8 +253,27 @@ def virtual_depth_ranges(
         slab_start = np.where(on_floor, floor_start, slab_start)
         slab_end = np.where(on_floor, floor_end, slab_end)
     fitted = np.isfinite(slab_start)
-    end = np.where(fitted, slab_end, np.float32(np.inf))
-    return np.where(fitted, slab_start, start), end
+    end = np.where(fitted, slab_end, np.float32(np.inf) if reading_end is None else reading_end)
+    return VirtualRanges(np.where(fitted, slab_start, start), end, fitted)
+
+
+def reading_ends(config: MappingConfig, depth: np.ndarray) -> np.ndarray | None:
+    """float32 (h, w): where the virtual points of a pixel no slab bounds end, config.virtual_end
+    'reading': plane_thickness_m plus the stereo tolerance past the pixel's own reading, inf where
+    it has none; None for 'far' (far_m everywhere).
+
+    The optics that fool a depth sensor read farther than the surface that fools it: glass shows
+    what lies behind it, a mirror or a glossy floor a reflection, whose path is longer than the
+    way to the surface. Past its reading a ray carries no evidence of an obstacle. The risk it
+    takes: a reading nearer than the surface (a stereo mismatch on glare or on a glossy floor;
+    2 % of the unreliable pixels with a reading in the hand-written scenes, 0.4 % of those on
+    glass) ends the ray short of it."""
+    if config.virtual_end == "far":
+        return None
+    with np.errstate(invalid="ignore"):
+        end = depth + _surface_tolerance(config, depth) + np.float32(config.plane_thickness_m)
+        end[~(depth > 0)] = np.inf  # NaN too: no reading, no bound
+    return end.astype(np.float32, copy=False)
 
 
 def _block_any(mask: np.ndarray, factor: int) -> np.ndarray:
