@@ -104,6 +104,26 @@ class Intrinsics(BaseModel):
         )
 
 
+#: The camera optical axes (x right, y down, z forward) in the FLU frame the camera looks along (x
+#: forward, y left, z up): optical x = -y, optical y = -z, optical z = x. R_flu_optical.
+R_FLU_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+R_FLU_OPTICAL.flags.writeable = False
+
+
+def optical_pose(position, yaw: float, pitch: float = 0.0) -> np.ndarray:
+    """T_world_camera (4x4 float64) of a camera at ``position`` [m, world ENU] whose optical axis
+    points along ``yaw`` [rad, about world z from +x], tilted up by ``pitch`` [rad], no roll: the
+    optical frame of a level camera, or of one on a gimbal that only pitches."""
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    yawed = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    pitched_up = np.array([[cp, 0.0, -sp], [0.0, 1.0, 0.0], [sp, 0.0, cp]])  # about y (left)
+    T = np.eye(4)
+    T[:3, :3] = yawed @ pitched_up @ R_FLU_OPTICAL
+    T[:3, 3] = np.asarray(position, dtype=np.float64).reshape(3)
+    return T
+
+
 def quaternion_to_matrix(q: tuple[float, float, float, float] | np.ndarray) -> np.ndarray:
     """3x3 rotation matrix of a unit quaternion [w, x, y, z]."""
     w, x, y, z = (float(c) for c in q)

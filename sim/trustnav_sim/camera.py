@@ -68,20 +68,6 @@ def pixel_directions(
     return d
 
 
-def camera_pose(position, yaw: float, pitch: float = 0.0) -> np.ndarray:
-    """T_world_camera (4x4 float64) for a camera at ``position`` [m, world ENU] looking along
-    ``yaw`` [rad, about world z from +x] and ``pitch`` [rad, positive looks up], no roll."""
-    forward = np.array(
-        [math.cos(yaw) * math.cos(pitch), math.sin(yaw) * math.cos(pitch), math.sin(pitch)]
-    )
-    right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
-    down = np.cross(forward, right)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2] = right, down, forward
-    T[:3, 3] = np.asarray(position, dtype=np.float64).reshape(3)
-    return T
-
-
 def right_camera_pose(T_world_camera: np.ndarray, baseline_m: float) -> np.ndarray:
     """The right stereo camera: the left pose moved +baseline along its own x axis."""
     T = np.array(T_world_camera, dtype=np.float64)

@@ -10,7 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from trustnav_sim.camera import CameraModel, camera_pose
+from trustnav_schemas.geometry import optical_pose
+from trustnav_sim.camera import CameraModel
 from trustnav_sim.materials import MATERIAL_IDS, Material
 from trustnav_sim.render import Renderer
 from trustnav_sim.scene import Scene
@@ -63,7 +64,7 @@ def choose_views(
             delta = aim - pos
             yaw = math.atan2(delta[1], delta[0])
             pitch = float(np.clip(math.atan2(delta[2], math.hypot(delta[0], delta[1])), -0.6, 0.6))
-            poses.append(camera_pose(pos, yaw, pitch))
+            poses.append(optical_pose(pos, yaw, pitch))
             break
     return poses
 

@@ -91,7 +91,8 @@ def render_command(
     import cv2
     import numpy as np
 
-    from trustnav_sim.camera import CameraModel, camera_pose
+    from trustnav_schemas.geometry import optical_pose
+    from trustnav_sim.camera import CameraModel
     from trustnav_sim.materials import MATERIAL_NAMES
     from trustnav_sim.render import Renderer
     from trustnav_sim.scene import SceneError, load_scene
@@ -104,7 +105,7 @@ def render_command(
     except (SceneError, ValueError) as error:
         _fail(str(error))
     renderer = Renderer(scene_obj, model)
-    T = camera_pose((x, y, z), yaw, pitch)
+    T = optical_pose((x, y, z), yaw, pitch)
     obs = renderer.observe(T)
     teacher = MaterialTeacher().reliability(obs.rgb, obs.depth_stereo, obs.material, obs.saturation)
     out.mkdir(parents=True, exist_ok=True)

@@ -235,7 +235,8 @@ def generate_samples(
     """Render, label and plan ``config.samples_per_scene`` samples in ``scene``.
 
     Returns the samples (dicts of SAMPLE_FIELDS) and the count of dropped attempts per reason."""
-    from trustnav_sim.camera import CameraModel, camera_pose
+    from trustnav_schemas.geometry import optical_pose
+    from trustnav_sim.camera import CameraModel
     from trustnav_sim.expert import ExpertPlanner, virtual_obstacles
     from trustnav_sim.render import Renderer
     from trustnav_sim.teacher import MaterialTeacher
@@ -264,7 +265,7 @@ def generate_samples(
             dropped["no_free_start"] += 1
             continue
         yaw = float(rng.uniform(-math.pi, math.pi))
-        T_world_camera = camera_pose(start, yaw)
+        T_world_camera = optical_pose(start, yaw)
         obs = renderer.observe(T_world_camera)
         reliability = teacher.reliability(obs.rgb, obs.depth_stereo, obs.material, obs.saturation)
         virtual = virtual_obstacles(

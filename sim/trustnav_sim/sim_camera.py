@@ -9,15 +9,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trustnav_schemas.geometry import Intrinsics, Pose
+from trustnav_schemas.geometry import R_FLU_OPTICAL, Intrinsics, Pose
 from trustnav_schemas.messages import RgbdFrame, VehicleState
 from trustnav_sim.camera import CameraModel
 from trustnav_sim.render import Renderer
 from trustnav_sim.scene import Scene
-
-#: camera optical axes expressed in the body (FLU) frame: x right = -y_body, y down = -z_body,
-#: z forward = x_body
-_R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
 @dataclass(frozen=True)
@@ -40,7 +36,7 @@ class CameraMount:
         c, s = math.cos(pitch), math.sin(pitch)
         pitch_down = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
         transform = np.eye(4)
-        transform[:3, :3] = pitch_down @ _R_BODY_OPTICAL
+        transform[:3, :3] = pitch_down @ R_FLU_OPTICAL
         transform[:3, 3] = self.offset_m
         return transform
 

@@ -7,13 +7,14 @@ import pytest
 import torch
 
 from trustnav_schemas.dataset import write_manifest, write_shard
+from trustnav_schemas.geometry import R_FLU_OPTICAL
 
 # Tiny tensors: one intra-op thread avoids oversubscribing the shared cores (20x faster under load).
 torch.set_num_threads(1)
 
 WIDTH, HEIGHT, HORIZON, DT = 32, 24, 16, 0.1
 # Camera optical frame at the ego origin looking along ego x: x_c = -y_e, y_c = -z_e, z_c = x_e.
-R_EGO_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+R_EGO_CAMERA = R_FLU_OPTICAL  # the camera looks along the ego frame's x
 
 
 def make_sample(rng: np.random.Generator, yaw: float) -> dict:

@@ -7,7 +7,7 @@ from trustnav_planner.checkpoint import PlannerCheckpoint
 from trustnav_planner.model import ConditionalUnet1D, DenoiserConfig
 from trustnav_planner.representation import Normalizer
 from trustnav_planner.sampler import NoiseScheduleConfig
-from trustnav_schemas.geometry import Intrinsics, Pose, quaternion_from_yaw
+from trustnav_schemas.geometry import Intrinsics, Pose, optical_pose, quaternion_from_yaw
 from trustnav_schemas.messages import EsdfMap, Goal, ReliabilityMap, VehicleState
 
 NOW = 1_700_000_000_000_000_000
@@ -69,11 +69,7 @@ def esdf(value: float = 2.0, stamp: int = NOW) -> EsdfMap:
 
 def camera_pose(position=(1.0, 2.0, 1.5), yaw: float = 0.3) -> Pose:
     """The optical frame (x right, y down, z ahead) of a level camera facing ``yaw``."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    transform = np.eye(4)
-    transform[:3, :3] = np.array([[s, 0.0, c], [-c, 0.0, s], [0.0, -1.0, 0.0]])
-    transform[:3, 3] = position
-    return Pose.from_matrix(transform)
+    return Pose.from_matrix(optical_pose(position, yaw))
 
 
 def reliability(

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from trustnav_sim.camera import camera_pose
+from trustnav_schemas.geometry import optical_pose
 from trustnav_sim.expert import (
     ExpertConfig,
     ExpertFailure,
@@ -109,7 +109,7 @@ def test_virtual_obstacles_back_project_unreliable_pixels_before_their_surface()
     reliability = np.ones((h, w), np.float32)
     reliability[10:14, 14:18] = 0.1  # unreliable patch at the image centre
     depth = np.full((h, w), 4.0, np.float32)
-    T = camera_pose([1.0, 2.0, 1.5], 0.0)
+    T = optical_pose([1.0, 2.0, 1.5], 0.0)
     points = virtual_obstacles(reliability, depth, (fx, fy, cx, cy), T, band_m=0.5, stride_px=1)
     assert len(points) == 16 * 6
     # Camera looks along +x from x = 1: points lie between 3.5 and 4 m ahead, near the axis.

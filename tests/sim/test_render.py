@@ -5,12 +5,13 @@ import math
 import numpy as np
 import pytest
 
-from trustnav_sim.camera import CameraModel, camera_pose, right_camera_pose
+from trustnav_schemas.geometry import optical_pose
+from trustnav_sim.camera import CameraModel, right_camera_pose
 from trustnav_sim.materials import MATERIAL_IDS, Material
 from trustnav_sim.render import Renderer
 from trustnav_sim.stereo import StereoConfig, StereoMatcher
 
-EYE = camera_pose((0.0, 0.0, 1.5), yaw=0.0)
+EYE = optical_pose((0.0, 0.0, 1.5), yaw=0.0)
 
 
 def usable(renderer: Renderer, mask: np.ndarray) -> np.ndarray:
@@ -22,7 +23,7 @@ def usable(renderer: Renderer, mask: np.ndarray) -> np.ndarray:
 
 
 def test_camera_pose_convention():
-    T = camera_pose((1.0, 2.0, 3.0), yaw=math.pi / 2, pitch=0.3)
+    T = optical_pose((1.0, 2.0, 3.0), yaw=math.pi / 2, pitch=0.3)
     np.testing.assert_allclose(T[:3, 3], [1.0, 2.0, 3.0])
     forward, right, down = T[:3, 2], T[:3, 0], T[:3, 1]
     assert forward[1] > 0.9 and forward[2] > 0.2  # yaw about +z from +x, pitch up

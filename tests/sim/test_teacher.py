@@ -59,9 +59,9 @@ def test_needs_material_and_matching_shapes():
 
 
 def test_on_a_rendered_glass_view(glass_scene, small_camera):
-    from trustnav_sim.camera import camera_pose
+    from trustnav_schemas.geometry import optical_pose
 
-    obs = Renderer(glass_scene, small_camera).observe(camera_pose((0.0, 0.0, 1.5), 0.6))
+    obs = Renderer(glass_scene, small_camera).observe(optical_pose((0.0, 0.0, 1.5), 0.6))
     m = MaterialTeacher().reliability(obs.rgb, obs.depth_stereo, obs.material, obs.saturation)
     glass = obs.material == MATERIAL_IDS[Material.GLASS]
     assert np.median(m[glass]) <= TAU_HARD

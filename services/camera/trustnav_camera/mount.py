@@ -9,11 +9,11 @@ import math
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from trustnav_schemas.geometry import Pose, Vector3
+from trustnav_schemas.geometry import R_FLU_OPTICAL, Pose, Vector3
 
 #: Camera optical axes (x right, y down, z forward) in the camera's FLU "link" frame (x along the
-#: optical axis, y left, z up): optical x = -y_link, optical y = -z_link, optical z = x_link.
-R_LINK_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+#: optical axis, y left, z up).
+R_LINK_OPTICAL = R_FLU_OPTICAL
 
 
 def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:

@@ -20,7 +20,7 @@ from trustnav_planner.model import ConditionalUnet1D, DenoiserConfig, count_para
 from trustnav_planner.plan import Planner, PlannerConfig
 from trustnav_planner.representation import Normalizer
 from trustnav_planner.sampler import NoiseScheduleConfig, SamplerConfig
-from trustnav_schemas.geometry import Intrinsics, Pose, quaternion_from_yaw
+from trustnav_schemas.geometry import Intrinsics, Pose, optical_pose, quaternion_from_yaw
 from trustnav_schemas.messages import EsdfMap, Goal, ReliabilityMap, VehicleState
 
 logger = logging.getLogger(__name__)
@@ -117,9 +117,7 @@ def synthetic_scene(
         model_id="bench",
         # A 64x48 px camera (77 degrees across) on the vehicle, facing +x.
         intrinsics=Intrinsics(width=64, height=48, fx=40.0, fy=40.0, cx=31.5, cy=23.5),
-        T_world_camera=Pose.from_matrix(
-            np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 1.5], [0, 0, 0, 1]], float)
-        ),
+        T_world_camera=Pose.from_matrix(optical_pose((0.0, 0.0, 1.5), yaw=0.0)),
     )
     return state, goal, esdf, rel
 
