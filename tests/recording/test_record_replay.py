@@ -10,7 +10,7 @@ import pytest
 from testutil import wait_until
 
 from trustnav.recording.mcapfile import read
-from trustnav_bus import Node
+from trustnav_bus import BusSettings, Node
 from trustnav_schemas import codec, keys
 from trustnav_schemas.messages import Goal, RgbdFrame
 
@@ -97,3 +97,67 @@ def test_replay_publishes_recording_back_onto_keys(tmp_path, router_endpoint, bu
     assert [g.goal_id for _, g in received] == [0, 1, 2, 3, 4]
     span = received[-1][0] - received[0][0]
     assert 0.3 <= span <= 0.8  # recorded pace: 0.4 s between first and last
+
+
+def test_a_recording_at_its_cap_is_finished_and_the_recorder_stays_up(tmp_path, router_endpoint):
+    path = tmp_path / "capped.mcap"
+    command = [sys.executable, "-m", "trustnav", "record", "-o", str(path)]
+    recorder = subprocess.Popen(
+        [*command, "--max-size-mb", "0.05", "--connect", router_endpoint],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    stop, sent = threading.Event(), []
+    settings = BusSettings(connect=[router_endpoint], instance="camera")
+    with Node("camera", settings, handle_signals=False) as node:
+        assert wait_until(lambda: path.exists() and path.stat().st_size > 0, timeout=30)
+        publisher = threading.Thread(target=_publish_frames, args=(node, stop, sent))
+        publisher.start()
+        # The cap is checked once a second; the file is finished when recording stops.
+        assert wait_until(lambda: not read(path).truncated, timeout=20)
+        size = path.stat().st_size
+        time.sleep(1.5)
+        assert path.stat().st_size == size  # nothing written after the stop
+        assert recorder.poll() is None  # still on the bus, saying why
+        stop.set()
+        publisher.join()
+    recorder.send_signal(signal.SIGTERM)
+    _, stderr = recorder.communicate(timeout=20)
+    assert recorder.returncode == 0, stderr
+    assert "recording stopped: the recording reached" in stderr
+    frames = [m for key, m in read(path).native_messages() if key.endswith("camera/rgbd")]
+    assert 0 < len(frames) < len(sent)
+
+
+def test_a_failing_disk_stops_recording_and_keeps_what_was_written(
+    tmp_path, bus_settings, monkeypatch, caplog
+):
+    from trustnav.recording import bus
+    from trustnav.recording.mcapfile import McapRecorder
+
+    real_write = McapRecorder.write
+    calls = []
+
+    def write(self, key_expr, payload, log_time_ns):
+        calls.append(key_expr)
+        if len(calls) > 5:
+            raise OSError(28, "No space left on device")
+        return real_write(self, key_expr, payload, log_time_ns)
+
+    monkeypatch.setattr(McapRecorder, "write", write)
+    stop, sent = threading.Event(), []
+    path = tmp_path / "full.mcap"
+    with Node("camera", bus_settings("camera"), handle_signals=False) as node:
+        publisher = threading.Thread(target=_publish_frames, args=(node, stop, sent))
+        publisher.start()
+        try:
+            recorder = bus.record(path, bus_settings("recorder"), duration_s=3.0)
+        finally:
+            stop.set()
+            publisher.join()
+    assert len(calls) == 6  # the failing write, then no more attempts
+    assert sum(recorder.counts.values()) == 5
+    recording = read(path)
+    assert not recording.truncated
+    assert len(recording.native_messages()) == 5
+    assert "recording stopped: writing" in caplog.text and "No space left" in caplog.text

@@ -7,12 +7,14 @@ caller's thread, so a slow disk never stalls the session.
 import json
 import logging
 import queue
+import shutil
 import time
 from pathlib import Path
 
 import zenoh
 
 from trustnav.recording.foxglove_view import views
+from trustnav.recording.limits import SpaceLimits
 from trustnav.recording.mcapfile import McapRecorder, read
 from trustnav_bus import BusSettings, Node
 from trustnav_schemas import codec, keys
@@ -39,31 +41,88 @@ def record(
     *,
     foxglove: bool = True,
     duration_s: float = 0.0,
+    limits: SpaceLimits | None = None,
 ) -> McapRecorder:
-    """Record ``patterns`` into ``path`` until stopped (SIGINT/SIGTERM) or ``duration_s`` passes."""
+    """Record ``patterns`` into ``path`` until stopped (SIGINT/SIGTERM) or ``duration_s`` passes.
+
+    When the disk fills (``limits``) or a write fails, the file is finished and recording stops,
+    but the recorder stays on the bus, degraded, with the reason in its status and every sample
+    it no longer writes counted (``not_recorded``): a full disk loses nothing already recorded
+    and is visible on the dashboards."""
+    limits = limits or SpaceLimits()
     inbox: queue.Queue = queue.Queue(maxsize=4096)
     recorder = McapRecorder(path, foxglove=foxglove)
     started = time.monotonic()
+    writing, next_check = True, started
     with Node("recorder", settings) as node:
         node.stats.note("file", str(path))
         subscribers = _subscribe(node, patterns, inbox)
+
+        def stop_writing(reason: str) -> bool:
+            _stop_writing(recorder, node, path, reason)
+            return False
+
         try:
             while node.running and not (duration_s and time.monotonic() - started >= duration_s):
+                if writing and time.monotonic() >= next_check:
+                    next_check = time.monotonic() + limits.check_period_s
+                    free = shutil.disk_usage(path.parent).free
+                    problem = limits.problem(free, recorder.size_bytes, path.parent)
+                    if problem:
+                        writing = stop_writing(problem)
                 try:
                     key, payload, received = inbox.get(timeout=0.2)
                 except queue.Empty:
-                    recorder.maybe_flush()
+                    if writing:
+                        try:
+                            recorder.maybe_flush()
+                        except OSError as error:
+                            writing = stop_writing(f"writing {path} failed: {error}")
                     continue
-                if recorder.write(key, payload.to_bytes(), received):
+                if not writing:
+                    node.stats.count("not_recorded")
+                    continue
+                try:
+                    written = recorder.write(key, payload.to_bytes(), received)
+                except OSError as error:
+                    writing = stop_writing(f"writing {path} failed: {error}")
+                    continue
+                if written:
                     node.stats.message(key, "in")
                 else:
                     node.stats.decode_error(key, "not a valid message of its key: not recorded")
         finally:
             for subscriber in subscribers:
                 subscriber.undeclare()
-            recorder.close()
+            if writing:
+                _finish(recorder, path)
     log.info("recorded %d messages to %s", sum(recorder.counts.values()), path)
     return recorder
+
+
+def _stop_writing(recorder: McapRecorder, node: Node, path: Path, reason: str) -> None:
+    """Finish the file and say why recording stopped (log, status, counter)."""
+    kept = sum(recorder.counts.values())
+    message = f"recording stopped: {reason}; the {kept} messages recorded are kept in {path}"
+    log.error(message)
+    node.stats.error(message)
+    node.stats.set_state("degraded")
+    node.stats.note("recording", f"stopped: {reason}")
+    node.stats.count("recording_stopped")
+    _finish(recorder, path)
+
+
+def _finish(recorder: McapRecorder, path: Path) -> None:
+    """Close the file with its summary; if even that cannot be written, say how to read it."""
+    try:
+        recorder.close()
+    except OSError as error:
+        log.error(
+            "could not finish %s (%s): `trustnav record recover %s -o OUT.mcap` reads what it holds",
+            path,
+            error,
+            path,
+        )
 
 
 def replay(

@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from trustnav.recording.limits import SpaceLimits
+
 record_app = typer.Typer(
     help="Record the bus to MCAP (native channels + Foxglove views); `record info`, `record recover`.",
     invoke_without_command=True,
@@ -15,6 +17,23 @@ record_app = typer.Typer(
 ConnectOption = Annotated[
     list[str] | None,
     typer.Option("--connect", "-c", help="zenoh endpoint(s), default tcp/127.0.0.1:7447"),
+]
+
+
+MinFreeOption = Annotated[
+    float,
+    typer.Option(
+        "--min-free-mb",
+        min=0.0,
+        help="[MB] stop recording (the file finished, the recorder degraded) when the disk under "
+        "the file has less free",
+    ),
+]
+MaxSizeOption = Annotated[
+    float,
+    typer.Option(
+        "--max-size-mb", help="[MB] stop recording when the file reaches this (0: no cap)"
+    ),
 ]
 
 
@@ -48,10 +67,13 @@ def record(
     no_foxglove: Annotated[
         bool, typer.Option("--no-foxglove", help="native channels only")
     ] = False,
+    min_free_mb: MinFreeOption = SpaceLimits.min_free_mb,
+    max_size_mb: MaxSizeOption = SpaceLimits.max_size_mb,
     connect: ConnectOption = None,
 ) -> None:
     """Record every sample of the chosen keys with its schema, chunked, zstd-compressed and
-    flushed every 0.5 s, so a killed recorder loses at most the last second."""
+    flushed every 0.5 s, so a killed recorder loses at most the last second. A disk that fills
+    (or the size cap) finishes the file and stops the recording; the recorder says so."""
     if ctx.invoked_subcommand is not None:
         return
     if output is None:
@@ -69,6 +91,7 @@ def record(
         key or DEFAULT_PATTERNS,
         foxglove=not no_foxglove,
         duration_s=duration,
+        limits=SpaceLimits(min_free_mb=min_free_mb, max_size_mb=max_size_mb),
     )
     total = sum(recorder.counts.values())
     invalid = sum(recorder.invalid.values())
@@ -192,6 +215,8 @@ def recorder_service(
     output: Annotated[Path, typer.Option("--output", "-o", help="MCAP file to write")] = Path(
         "runs/flight.mcap"
     ),
+    min_free_mb: MinFreeOption = SpaceLimits.min_free_mb,
+    max_size_mb: MaxSizeOption = SpaceLimits.max_size_mb,
     connect: ConnectOption = None,
 ) -> None:
     """Record the whole bus to an MCAP file (the recorder that `up` and `demo` run)."""
@@ -200,4 +225,8 @@ def recorder_service(
     output.parent.mkdir(parents=True, exist_ok=True)
     if output.exists():
         output = output.with_name(f"{output.stem}-{time.strftime('%Y%m%d-%H%M%S')}{output.suffix}")
-    run(output, _settings(connect, "recorder"))
+    run(
+        output,
+        _settings(connect, "recorder"),
+        limits=SpaceLimits(min_free_mb=min_free_mb, max_size_mb=max_size_mb),
+    )

@@ -116,6 +116,11 @@ class McapRecorder:
         self.maybe_flush()
         return True
 
+    @property
+    def size_bytes(self) -> int:
+        """Bytes handed to the file so far (the chunk in progress not yet included)."""
+        return self._stream.tell()
+
     def maybe_flush(self) -> None:
         if time.monotonic() - self._last_flush >= self._flush_period_s:
             self.flush()
@@ -130,8 +135,10 @@ class McapRecorder:
         if self._closed:
             return
         self._closed = True
-        self._writer.finish()
-        self._stream.close()
+        try:
+            self._writer.finish()
+        finally:
+            self._stream.close()
 
 
 @dataclass
