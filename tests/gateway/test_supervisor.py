@@ -373,12 +373,31 @@ def test_a_vehicle_held_by_refused_plans_turns_to_look_where_they_were_blocked()
     assert sup.step(later + 2 * S, flying()).action == "track"
 
 
+def test_plans_refused_by_the_limits_or_the_geofence_turn_the_vehicle_where_they_head():
+    # mirror_corridor (session 12): held facing a wall, the route's sub-goal behind the camera,
+    # every plan refused by the geofence; the heading never changed for 200 s.
+    sup = Supervisor(SupervisorConfig(look_sweep_deg=0.0, geofence_min=(-20.0, -0.3, 0.0)))
+    south_east = np.arange(21)[:, None] * [0.1, -0.1, 0.0] + [0.0, 0.0, 1.5]
+    assert not sup.offer(Plan.from_arrays(T0, 0.1, south_east, None), T0, flying())
+    held = sup.step(T0, flying())
+    assert held.action == "hold" and held.hold_yaw == pytest.approx(-np.pi / 4)
+    assert np.allclose(held.hold_position, (0.0, 0.0, 1.5))
+    sup = Supervisor(SupervisorConfig(look_sweep_deg=0.0))
+    assert not sup.offer(line(speed=9.0), T0, flying())  # too fast (rule 1): east
+    assert sup.step(T0, flying()).hold_yaw == pytest.approx(0.0)
+    nan = line().waypoints.copy()
+    nan[:] = np.nan
+    fresh = Supervisor()
+    assert not fresh.offer(Plan.from_arrays(T0, 0.1, nan, None), T0, flying())
+    assert fresh.step(T0, flying()).hold_yaw is None  # nowhere to look
+
+
 def test_holds_for_other_reasons_and_looking_turned_off_keep_the_heading():
     sup = Supervisor()
     assert sup.step(T0, flying()).hold_yaw is None  # no plan at all
-    assert not sup.offer(line(speed=9.0), T0, flying())  # too fast: rule 1, not an obstacle
-    assert sup.step(T0, flying()).hold_yaw is None
     off = Supervisor(SupervisorConfig(look_when_blocked=False))
+    assert not off.offer(line(speed=9.0), T0, flying())
+    assert off.step(T0, flying()).hold_yaw is None
     off.offer_map(esdf_map(T0, [(wall_x(1.0), -0.1)]), T0, flying())
     assert not off.offer(line(), T0, flying())
     assert off.step(T0, flying()).hold_yaw is None

@@ -50,7 +50,9 @@ class SupervisorConfig:
     Looking (rule 9): a vehicle held because plans run into an occupied voxel turns, in place,
     towards where they were blocked, so that its camera sees that place again. An obstacle the map
     keeps from an unreliable glance (glare, a reflection) is cleared only by looking at it through
-    reliable pixels, and a held vehicle otherwise keeps facing wherever it last flew.
+    reliable pixels, and a held vehicle otherwise keeps facing wherever it last flew. Plans
+    refused by the limits or the geofence turn it towards where they headed (their last waypoint):
+    the planner plans badly for a sub-goal behind its camera.
     look_when_blocked: turn the held vehicle so (off: the heading is kept, as in any other hold).
     look_sweep_deg / look_period_s: the heading sweeps this far either side of the blocked
         direction, once per period, so that the place is seen through other pixels too (a glare
@@ -211,8 +213,9 @@ LOOK_MIN_DISTANCE_M = 0.3
 
 @dataclass
 class _Blocked:
-    """Where refused plans ran into an occupied voxel (rule 9): the newest place, when the
-    refusals began and when the newest came [ns]; looking: the held vehicle has begun to look."""
+    """Where refused plans ran into an occupied voxel, or where plans refused by the limits or
+    the geofence headed (rule 9): the newest place, when the refusals began and when the newest
+    came [ns]; looking: the held vehicle has begun to look."""
 
     position: np.ndarray
     since_ns: int
@@ -293,6 +296,11 @@ class Supervisor:
         reasons = check_plan(plan, now_ns, position, self.config)
         if reasons:
             self.reject("; ".join(reasons), now_ns, plan.stamp_ns)
+            finite = plan.waypoints[np.all(np.isfinite(plan.waypoints), axis=1)]
+            if len(finite):
+                # Where the planner meant to go: it plans badly for a sub-goal behind the camera
+                # (trained with goals in view), and a held vehicle would keep facing away.
+                self._note_blocked(finite[-1], now_ns)
             return False
         grid = self._usable_grid(now_ns)
         if grid is None:
@@ -340,6 +348,14 @@ class Supervisor:
         self._hold = None  # a new hold starts at the next step, from where the vehicle is then
         self._hold_reason = f"plan rejected: {reason}"
 
+    def _note_blocked(self, point: np.ndarray, now_ns: int) -> None:
+        """A refused plan was blocked at (or headed for) ``point`` (rule 9)."""
+        blocked = self._blocked
+        if blocked is None or not blocked.current(now_ns):
+            self._blocked = _Blocked(np.array(point, dtype=np.float64), now_ns, now_ns)
+        else:
+            blocked.position, blocked.last_ns = np.array(point, dtype=np.float64), now_ns
+
     def _refuse_occupied(
         self,
         plan: Plan,
@@ -353,11 +369,7 @@ class Supervisor:
         plan passes, looking towards the place (rule 9)."""
         self.counters["plans_refused_occupied"] += 1
         where, point = hit
-        blocked = self._blocked
-        if blocked is None or not blocked.current(now_ns):
-            self._blocked = _Blocked(point, now_ns, now_ns)
-        else:
-            blocked.position, blocked.last_ns = point, now_ns
+        self._note_blocked(point, now_ns)
         previous = self._plan
         if previous is None:
             fallback = "no previous plan: holding"
