@@ -100,6 +100,22 @@ def test_cut_off_recording_is_recovered(tmp_path):
         assert sum(1 for _ in make_reader(stream).iter_messages()) == len(complete.messages)
 
 
+def test_a_file_cut_between_two_records_reads_as_cut_off(tmp_path):
+    path = tmp_path / "flight.mcap"
+    recorder = _record_all(path, flush_period_s=0.0)
+    recorder.flush()  # a recorder killed here (or still writing) leaves no footer
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes())
+    recorder.close()
+    recording = read(cut)
+    assert recording.truncated and "cut off" in recording.error
+    assert len(recording.messages) == len(read(path).messages)  # everything flushed is there
+    assert not read(path).truncated
+    header_only = tmp_path / "started.mcap"
+    McapRecorder(header_only).flush()
+    assert read(header_only).truncated  # a valid start, not yet a recording: no refusal
+
+
 def test_not_an_mcap_is_refused(tmp_path):
     path = tmp_path / "junk.mcap"
     path.write_bytes(b"hello")

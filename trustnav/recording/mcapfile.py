@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
@@ -202,6 +202,7 @@ class Recording:
 def read(path: Path) -> Recording:
     """Read every record that can be read; a cut-off file gives what precedes the cut."""
     recording = Recording()
+    damaged = False
     with open(path, "rb") as stream:
         try:
             for record in StreamReader(stream, skip_magic=False).records:
@@ -211,10 +212,14 @@ def read(path: Path) -> Recording:
                     recording.channels[record.id] = record
                 elif isinstance(record, Message):
                     recording.messages.append(record)
-        except Exception as error:  # the reader raises struct, EOF, CRC and MCAP errors on damage
+        except EndOfFile:
+            # Cut off (a killed recorder, or one still writing): what precedes the cut is good.
             recording.truncated = True
+            recording.error = "the file ends before its summary (cut off)"
+        except Exception as error:  # the reader raises struct, CRC and MCAP errors on damage
+            recording.truncated = damaged = True
             recording.error = f"{type(error).__name__}: {error}"
-    if not recording.channels and recording.truncated and not recording.messages:
+    if damaged and not recording.channels and not recording.messages:
         raise McapError(f"{path}: not a readable MCAP file ({recording.error})")
     return recording
 
