@@ -87,6 +87,10 @@ class Intrinsics(BaseModel):
     )
     cy: float = Field(allow_inf_nan=False, description="[px] principal point y")
 
+    def focal_centre(self) -> tuple[float, float, float, float]:
+        """(fx, fy, cx, cy) [px], the form the mapping and the planner's projections take."""
+        return (self.fx, self.fy, self.cx, self.cy)
+
     def matrix(self) -> np.ndarray:
         """3x3 camera matrix K."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])

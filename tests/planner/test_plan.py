@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from trustnav_planner.costs import EgoFrame, intrinsics_tuple, unreliability_cost
+from trustnav_planner.costs import EgoFrame, unreliability_cost
 from trustnav_planner.plan import (
     Planner,
     PlannerConfig,
@@ -70,7 +70,7 @@ def test_candidates_are_ranked_by_the_reliability_of_what_they_fly_through() -> 
     safe = unreliability_cost(
         traj.candidates,
         rel.as_float(),
-        intrinsics_tuple(rel.intrinsics),
+        rel.intrinsics.focal_centre(),
         rel.T_world_camera.matrix(),
     )
     assert safe.max() - safe.min() > 0.1  # the candidates differ, so the choice is tested

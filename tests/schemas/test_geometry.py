@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from trustnav_schemas.geometry import R_FLU_OPTICAL, optical_pose
+from trustnav_schemas.geometry import R_FLU_OPTICAL, Intrinsics, optical_pose
 
 
 def test_the_optical_axes_in_the_flu_frame():
@@ -29,3 +29,8 @@ def test_optical_pose_looks_along_yaw_tilted_up_by_pitch(yaw, pitch):
     assert down[2] <= 0.0
     np.testing.assert_allclose(T[:3, 3], [1.0, -2.0, 1.5])
     np.testing.assert_allclose(T[3], [0.0, 0.0, 0.0, 1.0])
+
+
+def test_intrinsics_give_the_projections_focal_lengths_and_centre():
+    K = Intrinsics(width=64, height=48, fx=40.0, fy=41.0, cx=31.5, cy=23.5)
+    assert K.focal_centre() == (40.0, 41.0, 31.5, 23.5)

@@ -112,12 +112,11 @@ class NamespaceMapper:
             return False
         depth, T = checked
         reliability, clear_free_space = self._reliability_of(pairing, depth.shape, flowing)
-        K = frame.intrinsics
         started = time.perf_counter()
         try:
             esdf = self.core.update(
                 depth,
-                (K.fx, K.fy, K.cx, K.cy),
+                frame.intrinsics.focal_centre(),
                 T,
                 reliability,
                 frame.stamp_ns,

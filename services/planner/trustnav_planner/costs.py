@@ -332,11 +332,6 @@ def project_reliability(
     return out
 
 
-def intrinsics_tuple(intrinsics) -> tuple[float, float, float, float]:
-    """(fx, fy, cx, cy) [px] of a schema Intrinsics."""
-    return (intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy)
-
-
 def unreliability_cost(
     trajectories: np.ndarray,
     reliability: np.ndarray,

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from trustnav_planner.checkpoint import PlannerCheckpoint, load_checkpoint
-from trustnav_planner.costs import intrinsics_tuple, project_reliability
+from trustnav_planner.costs import project_reliability
 from trustnav_planner.plan import Planner, PlannerConfig
 from trustnav_planner.sampler import SamplerConfig
 from trustnav_schemas.geometry import Pose, quaternion_from_yaw
@@ -241,7 +241,7 @@ def sample_inputs(sample: Any, predictor: Any, mapping_config: Any) -> SampleInp
         intrinsics=camera,
         T_world_camera=camera_pose,
     )
-    intrinsics = intrinsics_tuple(camera)
+    intrinsics = camera.focal_centre()
     depth = np.asarray(sample.depth_stereo, dtype=np.float32)
     esdfs = []
     for rel in (rel_u8, None):

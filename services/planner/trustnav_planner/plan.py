@@ -19,7 +19,6 @@ from trustnav_planner.costs import (
     CostTerms,
     EgoFrame,
     EsdfGrid,
-    intrinsics_tuple,
     sanitize_layer,
     trajectory_costs,
     unreliability_cost,
@@ -463,7 +462,7 @@ class Planner:
                 safe = unreliability_cost(
                     candidates,
                     reliability.as_float(),
-                    intrinsics_tuple(reliability.intrinsics),
+                    reliability.intrinsics.focal_centre(),
                     reliability.T_world_camera.matrix(),
                 )
                 score = score + cfg.w_safe * safe
