@@ -57,11 +57,6 @@ def record(
     with Node("recorder", settings) as node:
         node.stats.note("file", str(path))
         subscribers = _subscribe(node, patterns, inbox)
-
-        def stop_writing(reason: str) -> bool:
-            _stop_writing(recorder, node, path, reason)
-            return False
-
         try:
             while node.running and not (duration_s and time.monotonic() - started >= duration_s):
                 if writing and time.monotonic() >= next_check:
@@ -69,28 +64,24 @@ def record(
                     free = shutil.disk_usage(path.parent).free
                     problem = limits.problem(free, recorder.size_bytes, path.parent)
                     if problem:
-                        writing = stop_writing(problem)
+                        _stop_writing(recorder, node, path, problem)
+                        writing = False
                 try:
-                    key, payload, received = inbox.get(timeout=0.2)
+                    sample = inbox.get(timeout=0.2)
                 except queue.Empty:
-                    if writing:
-                        try:
-                            recorder.maybe_flush()
-                        except OSError as error:
-                            writing = stop_writing(f"writing {path} failed: {error}")
-                    continue
+                    sample = None
                 if not writing:
-                    node.stats.count("not_recorded")
+                    if sample is not None:
+                        node.stats.count("not_recorded")
                     continue
                 try:
-                    written = recorder.write(key, payload.to_bytes(), received)
+                    if sample is None:
+                        recorder.maybe_flush()
+                    else:
+                        _write(recorder, node, *sample)
                 except OSError as error:
-                    writing = stop_writing(f"writing {path} failed: {error}")
-                    continue
-                if written:
-                    node.stats.message(key, "in")
-                else:
-                    node.stats.decode_error(key, "not a valid message of its key: not recorded")
+                    _stop_writing(recorder, node, path, f"writing {path} failed: {error}")
+                    writing = False
         finally:
             for subscriber in subscribers:
                 subscriber.undeclare()
@@ -98,6 +89,14 @@ def record(
                 _finish(recorder, path)
     log.info("recorded %d messages to %s", sum(recorder.counts.values()), path)
     return recorder
+
+
+def _write(recorder: McapRecorder, node: Node, key: str, payload, received_ns: int) -> None:
+    """Record one sample and count it (or its refusal) in the node's stats."""
+    if recorder.write(key, payload.to_bytes(), received_ns):
+        node.stats.message(key, "in")
+    else:
+        node.stats.decode_error(key, "not a valid message of its key: not recorded")
 
 
 def _stop_writing(recorder: McapRecorder, node: Node, path: Path, reason: str) -> None:
