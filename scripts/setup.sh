@@ -52,7 +52,7 @@ fi
 pip=(.venv/bin/python -m pip install -q --disable-pip-version-check)
 
 stamp=.venv/.trustnav-setup
-want=$( (cat pyproject.toml schemas/pyproject.toml services/*/pyproject.toml sim/pyproject.toml constraints.txt; echo "dev=$dev torch=$torch_spec constraints=${TRUSTNAV_CONSTRAINTS:-}") | sha256sum | cut -d' ' -f1)
+want=$( (cat pyproject.toml schemas/pyproject.toml services/*/pyproject.toml sim/pyproject.toml evaluation/pyproject.toml constraints.txt; echo "dev=$dev torch=$torch_spec constraints=${TRUSTNAV_CONSTRAINTS:-}") | sha256sum | cut -d' ' -f1)
 if [[ -f $stamp && $(cat "$stamp") == "$want" ]]; then
   echo "setup: .venv is up to date"
   exit 0
@@ -74,7 +74,7 @@ extras=""
 echo "setup: installing trustnav packages${extras:+ with dev tools}"
 # setuptools' editable-install warnings are noise here; the log is shown when pip fails.
 if ! "${pip[@]}" "${constraints[@]}" -e schemas -e services/vehicle_gateway -e services/mapping -e services/reliability \
-  -e services/planner -e services/camera -e sim -e ".${extras}" 2>.venv/setup-pip.log; then
+  -e services/planner -e services/camera -e sim -e evaluation -e ".${extras}" 2>.venv/setup-pip.log; then
   cat .venv/setup-pip.log >&2
   exit 1
 fi

@@ -2,6 +2,7 @@
 
 import json
 import math
+import sys
 
 import typer
 from typer.testing import CliRunner
@@ -74,3 +75,19 @@ def test_fast_sampling_quality_on_a_dataset(tiny_dataset, tmp_path) -> None:
     for row in table.values():
         assert 0.0 <= row["violation"] <= 1.0
         assert all(math.isfinite(v) for v in row.values())
+
+
+def test_quality_data_without_the_simulator_names_the_harness(tmp_path, monkeypatch) -> None:
+    """The planner installed for flight has no trustnav_sim: --quality-data says what to install,
+    before any latency run."""
+    for name in ("trustnav_sim", "trustnav_sim.scene", "trustnav_sim.truth"):
+        monkeypatch.setitem(sys.modules, name, None)  # `import` raises ImportError
+    c = tiny_checkpoint()
+    save_checkpoint(tmp_path / "ckpt", c.model, c.normalizer, c.schedule, {"model_id": "tiny"})
+    app = typer.Typer()
+    app.command()(bench)
+    args = ["--checkpoint", str(tmp_path / "ckpt"), "--quality-data", str(tmp_path), "--json"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2
+    assert "trustnav_sim" in result.output and "evaluation" in result.output
+    assert "plan_ms" not in result.stdout

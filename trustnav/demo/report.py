@@ -118,15 +118,7 @@ def plot(path, scene, logs: list[FlightLog], summaries: list[dict], distance_fn=
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Polygon
 
-    colours = {
-        "diffuse": "#9e9e9e",
-        "glass": "#29b6f6",
-        "mirror": "#ab47bc",
-        "glossy": "#ffe082",
-        "emitter": "#ff7043",
-    }
     snapshots = [snap for log in logs for snap in log.snapshots][:4]
     fig = plt.figure(figsize=(18, 9), constrained_layout=True)
     columns = max(4, len(snapshots))
@@ -136,28 +128,7 @@ def plot(path, scene, logs: list[FlightLog], summaries: list[dict], distance_fn=
         fig.add_subplot(grid[0, columns:]), fig.add_subplot(grid[1, columns:]), logs, distance_fn
     )
     (x0, y0, _), (x1, y1, _) = scene.bounds
-    ax.add_patch(
-        Polygon([(x0, y0), (x1, y0), (x1, y1), (x0, y1)], closed=True, fill=False, lw=2, ec="k")
-    )
-    # Glossy floor first, panes last, so nothing hides a pane of glass.
-    for box in sorted(
-        scene.boxes, key=lambda b: (b.material != "glossy", b.material in ("glass", "mirror"))
-    ):
-        c, s = np.cos(box.yaw), np.sin(box.yaw)
-        hx, hy = box.size[0] / 2, box.size[1] / 2
-        corners = [
-            (box.center[0] + c * dx - s * dy, box.center[1] + s * dx + c * dy)
-            for dx, dy in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))
-        ]
-        material = str(getattr(box.material, "value", box.material))
-        colour = colours.get(material, "#9e9e9e")
-        if material == "emitter":  # lamps and skylights hang under the ceiling: outline only
-            ax.add_patch(Polygon(corners, closed=True, fill=False, ec=colour, lw=1.5, hatch="xx"))
-        elif material in ("glass", "mirror"):  # thin panes: a thick stroke so they show
-            ax.add_patch(Polygon(corners, closed=True, fc=colour, ec=colour, lw=4))
-        else:
-            alpha = 0.45 if material == "glossy" else 0.9
-            ax.add_patch(Polygon(corners, closed=True, fc=colour, ec="none", alpha=alpha))
+    draw_scene_top(ax, scene)
     for i, log in enumerate(logs):
         for plan in log.plans[:: max(1, len(log.plans) // 40)]:
             ax.plot(plan.waypoints[:, 0], plan.waypoints[:, 1], color="#66bb6a", lw=0.6, alpha=0.5)
@@ -174,7 +145,7 @@ def plot(path, scene, logs: list[FlightLog], summaries: list[dict], distance_fn=
         ax.plot(*scene.start[:2], "D", color="#fdd835", ms=11, mec="k", label="start")
     if scene.goal:
         ax.plot(*scene.goal[:2], "o", color="#43a047", ms=12, mec="k", label="goal")
-    for material, colour in colours.items():
+    for material, colour in MATERIAL_COLOURS.items():
         ax.plot([], [], "s", color=colour, ms=10, label=material)
     ax.plot([], [], color="#66bb6a", lw=1, label="planned (over time)")
     ax.set_aspect("equal")
@@ -199,6 +170,49 @@ def plot(path, scene, logs: list[FlightLog], summaries: list[dict], distance_fn=
         image_ax.axis("off")
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+#: top-down colour of each material
+MATERIAL_COLOURS = {
+    "diffuse": "#9e9e9e",
+    "glass": "#29b6f6",
+    "mirror": "#ab47bc",
+    "glossy": "#ffe082",
+    "emitter": "#ff7043",
+}
+
+
+def draw_scene_top(ax, scene) -> None:
+    """The scene's room and boxes from above on a matplotlib axis. Glossy floor first, panes
+    last, so nothing hides a pane of glass; a box that spans most of the room (a floor or a
+    ceiling modelled as a box) is outlined only, so it does not sheet over the rest."""
+    from matplotlib.patches import Polygon
+
+    (x0, y0, _), (x1, y1, _) = scene.bounds
+    ax.add_patch(
+        Polygon([(x0, y0), (x1, y0), (x1, y1), (x0, y1)], closed=True, fill=False, lw=2, ec="k")
+    )
+    room_area = (x1 - x0) * (y1 - y0)
+    for box in sorted(
+        scene.boxes, key=lambda b: (b.material != "glossy", b.material in ("glass", "mirror"))
+    ):
+        c, s = np.cos(box.yaw), np.sin(box.yaw)
+        hx, hy = box.size[0] / 2, box.size[1] / 2
+        corners = [
+            (box.center[0] + c * dx - s * dy, box.center[1] + s * dx + c * dy)
+            for dx, dy in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))
+        ]
+        material = str(getattr(box.material, "value", box.material))
+        colour = MATERIAL_COLOURS.get(material, "#9e9e9e")
+        if material == "emitter":  # lamps and skylights hang under the ceiling: outline only
+            ax.add_patch(Polygon(corners, closed=True, fill=False, ec=colour, lw=1.5, hatch="xx"))
+        elif material in ("glass", "mirror"):  # thin panes: a thick stroke so they show
+            ax.add_patch(Polygon(corners, closed=True, fc=colour, ec=colour, lw=4))
+        elif box.size[0] * box.size[1] > 0.5 * room_area:
+            ax.add_patch(Polygon(corners, closed=True, fill=False, ec=colour, lw=1, ls="--"))
+        else:
+            alpha = 0.45 if material == "glossy" else 0.9
+            ax.add_patch(Polygon(corners, closed=True, fc=colour, ec="none", alpha=alpha))
 
 
 def _plot_timelines(clearance_ax, altitude_ax, logs: list[FlightLog], distance_fn) -> None:

@@ -1,4 +1,5 @@
-"""Command-line entry points: `trustnav service|bench|eval mapping`.
+"""Command-line entry points: `trustnav service|bench mapping` (`trustnav eval mapping` is the
+evaluation harness's, trustnav_eval).
 
 Imports fast (numpy-free at module level); each command imports the modules it needs when it runs.
 """
@@ -74,39 +75,3 @@ def bench(
     for size, stats in result["update_ms"].items():
         typer.echo(f"{size}: p50 {stats['p50']:.1f} ms, p95 {stats['p95']:.1f} ms")
     typer.echo(f"peak RSS {result['peak_rss_mb']:.0f} MB")
-
-
-def evaluate(
-    data: Annotated[
-        Path, typer.Option("--data", help="Dataset directory (manifest.json, scenes/, shards/).")
-    ],
-    split: Annotated[str, typer.Option(help="Split to evaluate: train, val or test.")] = "test",
-    reliability_ckpt: Annotated[
-        Path | None,
-        typer.Option(
-            "--reliability-ckpt",
-            help="Reliability student checkpoint directory; without it the dataset's teacher maps "
-            "are the reliability input.",
-        ),
-    ] = None,
-    max_frames: Annotated[
-        int | None, typer.Option(min=1, help="Stop after this many frames (smoke runs).")
-    ] = None,
-    as_json: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
-) -> None:
-    """ESDF error against the scenes' true signed distance where depth is valid and reliable, and
-    the share of glass surface in view that the hard layer covers, with and without reliability."""
-    from trustnav_mapping.evaluate import run_evaluation
-
-    _setup_logging()
-    try:
-        result = run_evaluation(data, split, reliability_ckpt, max_frames)
-    except (ValueError, RuntimeError) as error:  # DatasetError and SceneError are ValueErrors
-        typer.echo(f"eval mapping: {error}", err=True)
-        raise typer.Exit(1) from None
-    if as_json:
-        typer.echo(json.dumps(result))
-        return
-    typer.echo(json.dumps(result, indent=2))

@@ -188,15 +188,13 @@ class NamespaceMapper:
         return None, not flowing
 
     def _centre(self, T_world_camera: np.ndarray) -> np.ndarray:
-        """The vehicle position from a fresh, plausible vehicle state, else the camera's."""
-        camera = T_world_camera[:3, 3]
+        """Where the local grid sits: see grid_centre (a stale state counts as none)."""
+        vehicle = None
         if self._state is not None:
             state, received = self._state
-            position = np.array(state.pose.position)
-            fresh = time.monotonic() - received <= self.settings.state_timeout_s
-            if fresh and np.linalg.norm(position - camera) < 1.0:
-                return position
-        return camera
+            if time.monotonic() - received <= self.settings.state_timeout_s:
+                vehicle = state.pose.position
+        return grid_centre(T_world_camera, vehicle)
 
     def answer(self, query: DistanceQuery) -> DistanceReply:
         """Distance and gradient of both layers at the query points, from the newest map."""
@@ -222,6 +220,17 @@ class NamespaceMapper:
                 log.exception("%s: mapping step failed", self.namespace)
                 self.node.stats.count("step_errors")
                 self.node.stats.error(f"{self.namespace}: {type(error).__name__}: {error}")
+
+
+def grid_centre(T_world_camera: np.ndarray, vehicle_position=None) -> np.ndarray:
+    """The centre of the local grid [m]: the vehicle's position from a fresh state when it is
+    plausible (within 1 m of the camera), else the camera's."""
+    camera = np.asarray(T_world_camera)[:3, 3]
+    if vehicle_position is not None:
+        position = np.array(vehicle_position, dtype=np.float64)
+        if np.linalg.norm(position - camera) < 1.0:
+            return position
+    return camera
 
 
 def to_message(esdf: LocalEsdf, source_frame_id: int) -> EsdfMap:

@@ -1,7 +1,9 @@
 """Plan latency benchmark: full guided plans of K candidates from noise (default steps) and warm-
 started replans (fast steps), on a synthetic scene, through the same Planner.plan the service runs.
 
-Also reports what the fast setting costs in quality on that scene (chosen-candidate costs).
+Also reports what the fast setting costs in quality on that scene (chosen-candidate costs). The
+optional quality run on a dataset (fast_sampling_quality) scores against the simulator's true
+geometry and imports trustnav_sim when it runs; the rest of the planner never imports it.
 """
 
 from __future__ import annotations
@@ -242,6 +244,25 @@ def _sample_inputs(
     return state, goal, esdf, rel
 
 
+class SimulatorMissing(RuntimeError):
+    """The quality part of the bench scores plans on the simulator's true geometry, and the
+    simulator (trustnav_sim) is not installed: the planner service never needs it for flight."""
+
+
+def simulator_truth():
+    """(load_scene, TrueDistanceField) from trustnav_sim, imported only when a quality run asks."""
+    try:
+        from trustnav_sim.scene import load_scene
+        from trustnav_sim.truth import TrueDistanceField
+    except ImportError as error:
+        raise SimulatorMissing(
+            f"bench planner --quality-data scores plans on the scenes' true geometry and needs the "
+            f"simulator ({error}); install it with the evaluation harness "
+            f"(pip install -e sim -e evaluation, or scripts/setup.sh)"
+        ) from None
+    return load_scene, TrueDistanceField
+
+
 def fast_sampling_quality(
     checkpoint_dir: Path,
     data_dir: Path,
@@ -259,9 +280,8 @@ def fast_sampling_quality(
     from the default plan one waypoint later. Per setting: mean goal distance to the (sub-)goal,
     min clearance, violation share (true distance < radius), plan ms."""
     from trustnav_schemas.dataset import open_dataset
-    from trustnav_sim.scene import load_scene
-    from trustnav_sim.truth import TrueDistanceField
 
+    load_scene, TrueDistanceField = simulator_truth()
     checkpoint = load_checkpoint(checkpoint_dir)
     features_dir = Path(features_dir) if features_dir is not None else Path(data_dir) / "features"
     with np.load(features_dir / f"{split}.npz") as npz:

@@ -1,4 +1,5 @@
-"""Command-line entry points: `trustnav train|eval|bench|service planner`.
+"""Command-line entry points: `trustnav train|bench|service planner` (`trustnav eval planner` is
+the evaluation harness's, trustnav_eval).
 
 Imports fast (no torch or diffusers at module level); each command imports what it needs.
 """
@@ -181,11 +182,19 @@ def bench(
     at the fast steps (median, p95), and peak memory. The quality cost of the fast setting (mean
     chosen-candidate costs on the benchmark scene) goes to stderr."""
     _setup_logging()
-    from trustnav_planner.bench import run_bench
+    from trustnav_planner.bench import SimulatorMissing, run_bench, simulator_truth
     from trustnav_planner.sampler import BACKENDS
 
     if backend not in BACKENDS:
         raise typer.BadParameter(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if quality_data is not None:
+        if checkpoint is None:
+            raise typer.BadParameter("--quality-data needs a trained --checkpoint")
+        try:
+            simulator_truth()  # before the latency runs, not after them
+        except SimulatorMissing as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from None
     result = run_bench(
         checkpoint,
         k=k,
@@ -209,8 +218,6 @@ def bench(
             ", ".join(f"{t} {v:.3f}" for t, v in costs.items()),
         )
     if quality_data is not None:
-        if checkpoint is None:
-            raise typer.BadParameter("--quality-data needs a trained --checkpoint")
         from trustnav_planner.bench import fast_sampling_quality
 
         quality = fast_sampling_quality(
@@ -236,118 +243,6 @@ def bench(
             f"{name} ({report['steps'][name]} steps, K={k}): p50 {stats['p50']:.1f} ms, p95 {stats['p95']:.1f} ms"
         )
     typer.echo(f"peak RSS {report['peak_rss_mb']:.0f} MB")
-
-
-def evaluate(
-    data: Annotated[
-        Path, typer.Option("--data", help="trustnav dataset directory; its test split is scored.")
-    ],
-    as_json: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
-    out: Annotated[
-        Path | None,
-        typer.Option(
-            "--out",
-            help="Also write planner_eval.json, tables.md (Tables 1 and 2), samples.csv (per "
-            "sample and method) and trajectories.png here.",
-        ),
-    ] = None,
-    checkpoints: Annotated[
-        Path | None,
-        typer.Option(
-            "--checkpoints",
-            help="Directory with one planner checkpoint per variant: ego, delta, "
-            "ego-no-reliability, delta-no-reliability, visual-only (default: the shipped ones).",
-        ),
-    ] = None,
-    reliability_ckpt: Annotated[
-        Path | None,
-        typer.Option(
-            "--reliability-ckpt",
-            help="Reliability student checkpoint directory (default: the shipped one); must be the "
-            "student whose features the planners were trained on.",
-        ),
-    ] = None,
-    samples: Annotated[
-        int | None,
-        typer.Option(
-            "--samples", min=1, help="Evaluate N samples spread over the split (default: all)."
-        ),
-    ] = None,
-    split: Annotated[str, typer.Option("--split", help="Dataset split to score.")] = "test",
-    k: Annotated[int, typer.Option("--k", min=1, help="Candidates per plan.")] = 16,
-    steps: Annotated[int, typer.Option("--steps", min=1, help="DDIM steps per plan.")] = 7,
-    threads: Annotated[int, typer.Option("--threads", min=1, help="torch intra-op threads.")] = 1,
-    max_subgoal_m: Annotated[
-        float,
-        typer.Option(
-            "--max-subgoal-m",
-            min=0.1,
-            help="Planner sub-goal clipping [m]; the default leaves the dataset's goals unclipped.",
-        ),
-    ] = 10.0,
-    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")] = False,
-) -> None:
-    """Score ours (ego/delta; full, without reliability, without guidance), the visual-only and
-    classical-depth baselines and the expert on held-out samples, from stereo depth and the
-    student's reliability map, against the true scene geometry (glass is a wall)."""
-    _setup_logging(verbose)
-    from trustnav_planner.evaluate import EvaluationError, run_evaluation, write_report
-    from trustnav_schemas.dataset import DatasetError
-
-    with _progress_bar("eval planner") as advance:
-        try:
-            result = run_evaluation(
-                data,
-                checkpoints,
-                reliability_ckpt,
-                n_samples=samples,
-                split=split,
-                num_candidates=k,
-                steps=steps,
-                threads=threads,
-                max_subgoal_m=max_subgoal_m,
-                progress=advance,
-            )
-        except (EvaluationError, DatasetError, FileNotFoundError) as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(2) from None
-    if out is not None:
-        for path in write_report(result, out):
-            logger.info("wrote %s", path)
-    report = result.to_json()
-    if as_json:
-        typer.echo(json.dumps(report))
-        return
-    from trustnav_planner.evaluate import TABLE1, TABLE2, markdown_table
-
-    typer.echo(markdown_table(report["rows"], TABLE1, "Table 1"))
-    typer.echo(markdown_table(report["rows"], TABLE2, "Table 2"))
-
-
-class _progress_bar:
-    """A rich progress bar on stderr; the context value is a callback (done, total)."""
-
-    def __init__(self, description: str) -> None:
-        from rich.console import Console
-        from rich.progress import Progress
-
-        self._progress = Progress(console=Console(stderr=True), transient=False)
-        self._description = description
-        self._task = None
-
-    def __enter__(self):
-        self._progress.start()
-        self._task = self._progress.add_task(self._description, total=None)
-
-        def advance(done: int, total: int) -> None:
-            self._progress.update(self._task, completed=done, total=total)
-
-        return advance
-
-    def __exit__(self, *exc) -> None:
-        self._progress.stop()
 
 
 def service(
@@ -387,7 +282,6 @@ def main() -> None:
     """`python -m trustnav_planner.cli` for tests and containers (the root CLI is `trustnav`)."""
     app = typer.Typer(add_completion=False, help="trustnav planner commands")
     app.command("train")(train)
-    app.command("eval")(evaluate)
     app.command("bench")(bench)
     app.command("service")(service)
     app()

@@ -292,6 +292,16 @@ class Planner:
         else:
             self._generator.seed()
 
+    def reset(self, seed: int | None = None) -> None:
+        """Start afresh (a new flight): forget the grids built for the last map and restart the
+        sampling noise from ``seed`` (None: fresh noise). The exported denoiser is kept."""
+        self._grids = None
+        self._observed = None
+        if seed is not None:
+            self._generator.manual_seed(seed)
+        else:
+            self._generator.seed()
+
     @property
     def horizon(self) -> int:
         return self.model.config.horizon

@@ -66,12 +66,17 @@ def frame_problem(frame: RgbdFrame, min_side: int, max_side: int) -> str | None:
 
 
 def to_message(
-    frame: RgbdFrame, prediction: Prediction, model_id: str, latency_ms: float
+    frame: RgbdFrame,
+    prediction: Prediction,
+    model_id: str,
+    latency_ms: float,
+    stamp_ns: int | None = None,
 ) -> ReliabilityMap:
-    """The bus form of a prediction: M quantised to uint8, tokens as float16."""
+    """The bus form of a prediction: M quantised to uint8, tokens as float16. stamp_ns: when it
+    is published (default now; the closed-loop evaluation passes its simulated time)."""
     quantised = np.rint(np.clip(prediction.reliability, 0.0, 1.0) * 255.0).astype(np.uint8)
     return ReliabilityMap(
-        stamp_ns=time.time_ns(),
+        stamp_ns=time.time_ns() if stamp_ns is None else stamp_ns,
         camera=frame.camera,
         source_frame_id=frame.frame_id,
         source_stamp_ns=frame.stamp_ns,

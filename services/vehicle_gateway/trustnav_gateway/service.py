@@ -19,10 +19,10 @@ from pydantic import Field, field_validator, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from trustnav_bus import Node, ServiceSettings
-from trustnav_gateway import protocol, setpoints
+from trustnav_gateway import protocol
+from trustnav_gateway.control import Controller, vehicle_snapshot
 from trustnav_gateway.link import DEFAULT_STREAM_RATES_HZ, LinkConfig, MavlinkLink, parse_connection
-from trustnav_gateway.setpoints import Plan
-from trustnav_gateway.supervisor import Supervisor, SupervisorConfig, VehicleSnapshot
+from trustnav_gateway.supervisor import SupervisorConfig, VehicleSnapshot
 from trustnav_schemas import codec, keys
 from trustnav_schemas.messages import CommandResult, LinkHealth, Trajectory, VehicleCommand
 
@@ -102,7 +102,8 @@ class Gateway:
         self.namespace = node.namespaces[0]
         self.target = (settings.target_system, settings.target_component)
         self.tracker = protocol.StateTracker()
-        self.supervisor = Supervisor(settings.supervisor)
+        self.controller = Controller(settings.supervisor, settings.yaw_along_path, self.target)
+        self.supervisor = self.controller.supervisor
         self._lock = threading.Lock()  # tracker, acks, statustext
         self._ack_arrived = threading.Condition(self._lock)
         self._acks: deque = deque(maxlen=32)
@@ -110,7 +111,6 @@ class Gateway:
         self._command_lock = threading.Lock()
         self._plans: deque[bytes] = deque(maxlen=4)
         self._requests: queue.SimpleQueue[Callable[[int], None]] = queue.SimpleQueue()
-        self._last_yaw: float | None = None
         self.status = "starting"
         self.link = MavlinkLink(settings.link_config(), self._on_mavlink, self._on_link_event)
 
@@ -265,16 +265,7 @@ class Gateway:
 
     def _snapshot(self) -> VehicleSnapshot:
         with self._lock:
-            t = self.tracker
-            return VehicleSnapshot(
-                position=t.predicted_position(time.monotonic()),
-                velocity=t.velocity.copy(),
-                connected=self.link.monitor.connected,
-                armed=t.armed,
-                mode=t.mode,
-                flying=t.flying,
-                position_age_s=time.monotonic() - t.position_time_s,
-            )
+            return vehicle_snapshot(self.tracker, self.link.monitor.connected, time.monotonic())
 
     def _take_plans(self, now_ns: int, vehicle: VehicleSnapshot) -> None:
         while self._plans:
@@ -286,10 +277,7 @@ class Gateway:
                 self.supervisor.reject(f"undecodable trajectory: {error}", now_ns)
                 continue
             self.node.stats.message(self.trajectory_key.expr, "in")
-            plan = Plan.from_arrays(
-                trajectory.stamp_ns, trajectory.dt_s, trajectory.waypoints, trajectory.velocities
-            )
-            self.supervisor.offer(plan, now_ns, vehicle if vehicle.connected else None)
+            self.controller.offer_trajectory(trajectory, now_ns, vehicle)
 
     def _link_health(self) -> LinkHealth:
         counters = self.link.counters
@@ -310,32 +298,13 @@ class Gateway:
         esdf = self.maps.get(timeout=0)
         if esdf is not None:
             try:
-                self.supervisor.offer_map(esdf, now_ns, vehicle)
+                self.controller.offer_map(esdf, now_ns, vehicle)
             except ValueError as error:  # decoded but unusable (the contract should prevent it)
                 self.node.report_error(keys.MAPPING_ESDF.stream, str(error))
         self._take_plans(now_ns, vehicle)
-        decision = self.supervisor.step(now_ns, vehicle)
-        boot_ms = self.link.time_boot_ms()
-        if decision.action == "track":
-            if decision.sample.yaw is not None:
-                self._last_yaw = decision.sample.yaw
-            self.link.send(
-                setpoints.tracking_setpoint(
-                    decision.sample,
-                    boot_ms,
-                    *self.target,
-                    self.settings.yaw_along_path,
-                    self._last_yaw,
-                )
-            )
-        elif decision.action == "hold":
-            # Rule 9 turns the heading only where the gateway owns it (yaw_along_path).
-            yaw = decision.hold_yaw if self.settings.yaw_along_path else None
-            if yaw is not None:
-                self._last_yaw = yaw  # tracking resumes from the heading looked at
-            self.link.send(
-                setpoints.hold_setpoint(decision.hold_position, boot_ms, *self.target, yaw)
-            )
+        decision, setpoint = self.controller.decide(now_ns, vehicle, self.link.time_boot_ms())
+        if setpoint is not None:
+            self.link.send(setpoint)
         for event in self.supervisor.drain_events():
             self.safety_out.put(event)
         if decision.status != self.status:

@@ -1,5 +1,6 @@
 """The offline evaluation: metric functions on hand-made trajectories in a hand-made scene, the
-checkpoint checks, and one end-to-end `eval planner` run on a tiny dataset with tiny random models."""
+checkpoint checks, and one end-to-end `eval planner` run on a tiny dataset with tiny random models
+(the planner tests' samples and tiny denoiser, from tests/planner)."""
 
 import csv
 import json
@@ -8,11 +9,12 @@ import math
 import numpy as np
 import pytest
 import typer
+from planner.conftest import HEIGHT, HORIZON, R_EGO_CAMERA, WIDTH, make_sample
+from planner.helpers import tiny_denoiser_config
 from typer.testing import CliRunner
 
-from trustnav_planner.checkpoint import PlannerCheckpoint, save_checkpoint
-from trustnav_planner.cli import evaluate
-from trustnav_planner.evaluate import (
+from trustnav_eval.offline_cli import planner as evaluate
+from trustnav_eval.planner_eval import (
     METHODS,
     METRICS,
     VARIANTS,
@@ -23,15 +25,13 @@ from trustnav_planner.evaluate import (
     project_reliability,
     summarize,
 )
+from trustnav_planner.checkpoint import PlannerCheckpoint, save_checkpoint
 from trustnav_planner.model import ConditionalUnet1D
 from trustnav_planner.representation import Normalizer
 from trustnav_planner.sampler import NoiseScheduleConfig
 from trustnav_schemas.dataset import write_manifest, write_shard
 from trustnav_sim.scene import Box, Light, Scene, save_scene
 from trustnav_sim.truth import TrueDistanceField
-
-from .conftest import HEIGHT, HORIZON, R_EGO_CAMERA, WIDTH, make_sample
-from .helpers import tiny_denoiser_config
 
 # A 10 x 10 x 4 m room with a glass pane across x = 3 (0.2 m thick, y in [-1, 1], z in [0, 3]).
 ROOM = Scene(

@@ -3,7 +3,9 @@ scenes, from the inputs a real system has, scored against the TRUE scene geometr
 
 Per test sample: stereo depth -> the reliability student (map, F_I, F_S) -> the mapping core's
 single-frame ESDF; every method plans from the sample's start state to its goal, and its waypoints
-are scored on the true distance field (glass is a wall) and the teacher's reliability map.
+are scored on the true distance field (glass is a wall) and the teacher's reliability map. It
+composes the planner, mapping and reliability cores with the simulator's truth and expert, which is
+why it lives in the harness and not in the planner service.
 """
 
 from __future__ import annotations
@@ -117,8 +119,10 @@ DIFFUSION_METHODS = {
 
 
 def default_checkpoints_dir() -> Path:
-    """The package's shipped checkpoints: one subfolder per variant (VARIANTS)."""
-    return Path(__file__).resolve().parent / "checkpoints"
+    """The planner package's shipped checkpoints: one subfolder per variant (VARIANTS)."""
+    import trustnav_planner
+
+    return Path(trustnav_planner.__file__).resolve().parent / "checkpoints"
 
 
 # --------------------------------------------------------------------------------------------

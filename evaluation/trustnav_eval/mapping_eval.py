@@ -2,8 +2,9 @@
 the glass in view the hard layer covers, with the reliability layers and with depth only.
 
 Each scene's frames are fused in order into two fresh maps (reliability-aware and depth-only);
-after every frame the local grid around that camera is scored. trustnav_sim is imported lazily
-(true distances, scene files); the mapping service itself never needs it.
+after every frame the local grid around that camera is scored against the simulator's true
+distances (trustnav_sim, imported when a dataset is read). The mapping service never needs the
+simulator; this harness module composes the two.
 """
 
 from __future__ import annotations
@@ -155,14 +156,9 @@ def dataset_frames(
     """(frames, truth, n) for a trustnav dataset split; the reliability input is the stored
     teacher map, or the student of ``reliability_ckpt`` run on each frame."""
     from trustnav_schemas.dataset import open_dataset
+    from trustnav_sim.scene import load_scene
+    from trustnav_sim.truth import TrueDistanceField
 
-    try:
-        from trustnav_sim.scene import load_scene
-        from trustnav_sim.truth import TrueDistanceField
-    except ImportError as error:
-        raise RuntimeError(
-            f"eval mapping needs trustnav_sim for the scenes' true distances: {error}"
-        ) from None
     dataset = open_dataset(data, split)
     if len(dataset) == 0:
         raise ValueError(f"{data}: split {split!r} holds no samples")
@@ -172,7 +168,6 @@ def dataset_frames(
         raise ValueError(f"{data}/manifest.json: material_names has no 'glass' ({names})")
     predictor = None
     if reliability_ckpt is not None:
-        # An offline tool may use the reliability package; the mapping service never does.
         from trustnav_reliability.runtime import ReliabilityPredictor
 
         predictor = ReliabilityPredictor.load(reliability_ckpt, backend="eager", device="cpu")

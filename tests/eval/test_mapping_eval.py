@@ -8,8 +8,8 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from trustnav_mapping import cli
-from trustnav_mapping.evaluate import EvalFrame, evaluate_frames
+from trustnav_eval import offline_cli
+from trustnav_eval.mapping_eval import EvalFrame, evaluate_frames
 from trustnav_mapping.synthetic import Box, BoxWorld, intrinsics_for, look_at
 
 WIDTH, HEIGHT = 160, 120
@@ -112,8 +112,8 @@ def write_dataset(directory, world: BoxWorld) -> None:
 def test_eval_cli_on_a_dataset_directory(tmp_path):
     write_dataset(tmp_path / "data", BoxWorld.room())
     app = typer.Typer()
-    app.command("mapping")(cli.evaluate)
-    app.command("other")(cli.bench)
+    app.command("mapping")(offline_cli.mapping)
+    app.command("other")(offline_cli.planner)  # two commands, so "mapping" stays a subcommand
     result = CliRunner().invoke(app, ["mapping", "--data", str(tmp_path / "data"), "--json"])
     assert result.exit_code == 0, result.output
     out = json.loads(result.stdout.strip().splitlines()[-1])
@@ -143,8 +143,8 @@ def test_eval_cli_runs_a_reliability_checkpoint(tmp_path):
     checkpoint.save_student(tmp_path / "student", ReliabilityStudent(tiny), {"steps": 0})
     write_dataset(tmp_path / "data", BoxWorld.room())
     app = typer.Typer()
-    app.command("mapping")(cli.evaluate)
-    app.command("other")(cli.bench)
+    app.command("mapping")(offline_cli.mapping)
+    app.command("other")(offline_cli.planner)  # two commands, so "mapping" stays a subcommand
     args = ["mapping", "--data", str(tmp_path / "data"), "--json"]
     result = CliRunner().invoke(app, [*args, "--reliability-ckpt", str(tmp_path / "student")])
     assert result.exit_code == 0, result.output

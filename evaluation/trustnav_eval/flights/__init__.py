@@ -1,0 +1,1 @@
+"""Closed-loop flights in simulated time: `trustnav eval flights`."""
