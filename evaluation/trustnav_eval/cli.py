@@ -44,6 +44,8 @@ def _progress():
         TimeRemainingColumn,
     )
 
+    from rich.console import Console
+
     bar = Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -51,6 +53,7 @@ def _progress():
         TimeElapsedColumn(),
         TextColumn("ETA"),
         TimeRemainingColumn(),
+        console=Console(stderr=True),  # stdout is for --json
         transient=False,
     )
     tasks: dict[str, int] = {}
@@ -223,6 +226,7 @@ def flights(
 def _run(config, resume: bool, quiet: bool) -> dict:
     from trustnav_eval.flights import report, runner
 
+    runner.check_inputs(config)
     runner.prepare(config, resume)
     bar, update = _progress()
     with bar:

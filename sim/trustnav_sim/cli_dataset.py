@@ -89,6 +89,7 @@ def generate(
     the same options and its own --scene-start/--scenes range over one shared --out directory; the
     manifest lists every finished shard (run the full range once more at the end to re-verify)."""
     from rich.console import Console
+    from rich.markup import escape
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -152,7 +153,8 @@ def generate(
                 out, config, workers=workers, scene_files=scene_files, on_shard=on_shard
             )
         except DatasetError as error:
-            console.print(f"[red]error:[/red] {error}")
+            # One line, never wrapped at the terminal's width; the message is not markup.
+            console.print(f"[red]error:[/red] {escape(str(error))}", soft_wrap=True)
             raise typer.Exit(2) from None
     counts = manifest["counts"]
     _report_counts(out, counts, as_json, f"; dropped {counts['dropped']}")

@@ -49,6 +49,7 @@ from trustnav_sim.expert import (
     ego_rotation,
     world_to_ego,
 )
+from trustnav_sim.families import reserved_seed_problem
 from trustnav_sim.materials import MATERIAL_NAMES
 from trustnav_sim.scene import (
     Scene,
@@ -173,6 +174,17 @@ class SceneSource:
 def scene_seed(seed: int, index: int) -> int:
     """The generator seed of scene ``index`` of a dataset with ``seed`` (independent of ranges)."""
     return int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint32)[0])
+
+
+def reserved_seed_error(config: DatasetConfig, scene_files: Path | None = None) -> str | None:
+    """Why ``config`` may not be generated, or None: its seed lies in a range reserved for
+    closed-loop evaluation (families.py). The warehouse generator draws its scenes from other
+    streams than the evaluation families, so a scene seed derived from an allowed dataset seed
+    never rebuilds an evaluation layout."""
+    problem = reserved_seed_problem(config.seed)
+    if problem is not None:
+        return f"{problem}: datasets never train on it; choose another --seed"
+    return None
 
 
 def scene_split(index: int, shares: tuple[float, float, float]) -> str:
@@ -546,6 +558,9 @@ def generate_dataset(
     warm one up). Returns the manifest."""
     directory = Path(directory)
     scene_files = Path(scene_files) if scene_files is not None else None
+    reserved = reserved_seed_error(config, scene_files)
+    if reserved is not None:
+        raise DatasetError(reserved)
     directory.mkdir(parents=True, exist_ok=True)
     _check_existing_manifest(directory, config)
     sources = scene_sources(config, scene_files)

@@ -25,13 +25,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from trustnav_eval.flights import stages
 from trustnav_eval.flights.vehicle import SimulatedVehicle
 from trustnav_gateway.control import Controller, vehicle_snapshot
 from trustnav_mapping.core import MappingCore
-from trustnav_mapping.service import grid_centre
-from trustnav_mapping.service import to_message as esdf_message
 from trustnav_planner.plan import Planner, PlanningError
-from trustnav_reliability.service import to_message as reliability_message
 from trustnav_schemas.messages import (
     EsdfMap,
     Goal,
@@ -241,7 +239,9 @@ class Flight:
         if self.state is None:
             return
         frame_id, now_ns, state = self.frame_id, _ns(t), self.state
-        frame, delay = self._timed("render", lambda: self.c.camera.frame(state, frame_id, now_ns))
+        frame, delay = self._timed(
+            "render", lambda: stages.render(self.c.camera, state, frame_id, now_ns)
+        )
         self.frames[frame_id] = (frame, t)
         self.frame_id += 1
         # The camera renders while the next capture waits: frames are never queued behind it.
@@ -253,15 +253,11 @@ class Flight:
 
     def _infer(self, t: float) -> None:
         frame, self.new_frame = self.new_frame, None
-        predictor = self.c.predictor
-
-        def run():
-            return predictor.predict(frame.rgb, frame.depth_m())
-
-        prediction, delay = self._timed("reliability", run)
-        message = reliability_message(
-            frame, prediction, self.c.model_id, delay * 1e3, stamp_ns=_ns(t + delay)
+        message, delay = self._timed(
+            "reliability", lambda: stages.infer(self.c.predictor, frame, 0)
         )
+        # Stamped when it is published, as the service stamps it.
+        message = message.model_copy(update={"stamp_ns": _ns(t + delay), "latency_ms": delay * 1e3})
         self.reliability.publish_at(t + delay, message)
 
     def _next_frame_to_map(self) -> RgbdFrame | None:
@@ -286,24 +282,11 @@ class Flight:
     def _map(self, t: float, frame: RgbdFrame) -> None:
         self._mapped_id = frame.frame_id
         rel = self.maps.get(frame.frame_id) if self.c.mapping_uses_reliability else None
-        T = frame.T_world_camera.matrix()
-        centre = grid_centre(T, self.state.pose.position if self.state is not None else None)
-        core = self.c.mapping
-
-        def run():
-            local = core.update(
-                frame.depth_m(),
-                frame.intrinsics.focal_centre(),
-                T,
-                None if rel is None else rel.reliability,
-                frame.stamp_ns,
-                centre,
-                True,
-            )
-            return esdf_message(local, frame.frame_id)
-
+        position = self.state.pose.position if self.state is not None else None
         try:
-            message, delay = self._timed("mapping", run)
+            message, delay = self._timed(
+                "mapping", lambda: stages.map_frame(self.c.mapping, frame, rel, position)
+            )
         except ValueError as error:  # the service rejects the frame and goes on
             logger.debug("mapping rejected frame %d: %s", frame.frame_id, error)
             return

@@ -153,6 +153,30 @@ def prepare(config: RunConfig, resume: bool) -> None:
     run_file.write_text(json.dumps(config.recorded(), indent=2) + "\n")
 
 
+def check_inputs(config: RunConfig) -> None:
+    """Every checkpoint the run's methods need loads (RunError naming the file that does not)
+    before any flight starts."""
+    from trustnav_eval.flights.methods import method
+    from trustnav_eval.flights.worker import SHIPPED_CHECKPOINTS
+    from trustnav_planner.checkpoint import CheckpointError as PlannerCheckpointError
+    from trustnav_planner.checkpoint import load_checkpoint
+    from trustnav_reliability.checkpoint import CheckpointError, load_student
+
+    chosen = [method(name) for name in config.methods]
+    if config.ablations:
+        chosen.append(method("ours"))
+    if any(m.reliability for m in chosen):
+        try:
+            load_student(config.reliability_checkpoint) if config.reliability_checkpoint else None
+        except (CheckpointError, OSError) as error:
+            raise RunError(f"--reliability-ckpt: {error}") from None
+    for variant in sorted({m.checkpoint for m in chosen if m.checkpoint}):
+        try:
+            load_checkpoint(SHIPPED_CHECKPOINTS / variant)
+        except PlannerCheckpointError as error:
+            raise RunError(f"planner checkpoint '{variant}': {error}") from None
+
+
 def flight_specs(config: RunConfig, progress: Callable[[str, int, int], None]) -> list[FlightSpec]:
     """The run's flights, in order: pairs from pairs.jsonl, the missing layouts sampled now."""
     path = config.out / PAIRS_FILE

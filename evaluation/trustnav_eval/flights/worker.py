@@ -180,7 +180,7 @@ class Worker:
                     trace,
                     job.spec.goal,
                     truth.distance,
-                    settings.takeoff_altitude_m,
+                    job.spec.goal[2],
                     job.spec.expert_time_s,
                     job.spec.expert_length_m,
                 )
