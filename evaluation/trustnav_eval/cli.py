@@ -35,6 +35,7 @@ def _list_ablations() -> None:
 
 def _progress():
     """A rich progress bar with an ETA per phase, as a callback (phase, done, total)."""
+    from rich.console import Console
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -43,8 +44,6 @@ def _progress():
         TimeElapsedColumn,
         TimeRemainingColumn,
     )
-
-    from rich.console import Console
 
     bar = Progress(
         TextColumn("{task.description}"),
