@@ -119,8 +119,13 @@ def flights(
         typer.Option("--ablation-flights", min=1, help="Ablations on the first N flights only."),
     ] = None,
     timeout: Annotated[
-        float, typer.Option("--timeout", min=5.0, help="[s] from the goal to give up.")
-    ] = 90.0,
+        float | None,
+        typer.Option(
+            "--timeout",
+            min=5.0,
+            help="[s] from the goal to give up (default: 4x the expert's time, at least 30 s).",
+        ),
+    ] = None,
     latency: Annotated[
         str,
         typer.Option(

@@ -14,6 +14,7 @@ from pathlib import Path
 import psutil
 import pytest
 
+from trustnav.recording.mcapfile import read
 from trustnav_eval.cli import OUTCOME_FIELDS
 from trustnav_sim.scene import Box, Light, Scene, save_scene
 
@@ -80,6 +81,15 @@ def test_same_command_same_flights_whatever_the_workers(scenes, tmp_path):
     assert summary["n_flights"] == 2
     for name in ("flights.csv", "flights.json", "report.md"):
         assert (tmp_path / "one" / name).is_file()
+
+    # --only re-flies one of them bit-identically and records it for Foxglove.
+    flight_id = sorted(a)[0][0]
+    only = eval_flights(*common, "--out", str(tmp_path / "one"), "--only", flight_id)
+    assert only.returncode == 0, only.stderr
+    assert "identical to the run's row" in only.stdout
+    recording = read(tmp_path / "one" / f"{flight_id}-ours.mcap")
+    topics = {c.topic for c in recording.summary()}
+    assert "trustnav/uav1/planner/trajectory" in topics and "trustnav/uav1/camera/rgbd" in topics
 
 
 @pytest.mark.parametrize(
@@ -166,3 +176,18 @@ def test_a_killed_worker_and_a_killed_run_lose_no_flight(scenes, tmp_path):
     for key, row in first.items():
         assert after[key] == row
     assert all(not r["error"] for r in after.values())
+
+
+@pytest.mark.slow
+def test_ray_flies_the_same_flight(scenes, tmp_path):
+    """--ray local: the same job on a local Ray cluster gives the same row as the local pool."""
+    pytest.importorskip("ray")
+    common = ["--scene-files", str(scenes), "--flights", "1", "--timeout", "25"]
+    local = eval_flights(*common, "--workers", "1", "--out", str(tmp_path / "local"))
+    assert local.returncode == 0, local.stderr
+    on_ray = eval_flights(*common, "--workers", "1", "--ray", "local", "--out", str(tmp_path / "ray"))
+    assert on_ray.returncode == 0, on_ray.stderr
+    a, b = rows(tmp_path / "local"), rows(tmp_path / "ray")
+    assert sorted(a) == sorted(b) and len(a) == 1
+    for key in a:
+        assert {f: a[key][f] for f in OUTCOME_FIELDS} == {f: b[key][f] for f in OUTCOME_FIELDS}

@@ -53,13 +53,14 @@ TICK_S = 0.005
 class Latency:
     """Modelled compute delay of each stage [ms], or ``measured``: each call's own wall time.
 
-    Defaults are the p50s the demo's services report on the development machine (2 cores,
-    every service beside the simulated camera): see docs/BENCHMARKS.md, `trustnav bench flights`."""
+    Defaults: the medians of the p50s the demo's services reported (summary.json) over ten
+    `trustnav demo` flights on dev-2c, every service and the simulated camera sharing its 2
+    cores (2026-12-18; evaluation/README.md, "Agreement with the demo")."""
 
-    render_ms: float = 80.0
-    reliability_ms: float = 21.0
-    mapping_ms: float = 31.0
-    plan_ms: float = 68.0
+    render_ms: float = 109.0
+    reliability_ms: float = 36.0
+    mapping_ms: float = 49.0
+    plan_ms: float = 86.0
     measured: bool = False
 
     def delay_s(self, stage: str, wall_s: float) -> float:
@@ -78,8 +79,18 @@ class FlightSettings:
     gateway_rate_hz: float = 20.0
     takeoff_altitude_m: float = 1.5
     goal_tolerance_m: float = 0.4
-    timeout_s: float = 90.0
+    timeout_s: float | None = None  # None: auto_timeout of the flight's expert time
     latency: Latency = field(default_factory=Latency)
+
+
+#: a flight given no timeout gets this many times its expert's time, and at least MIN_TIMEOUT_S
+TIMEOUT_FACTOR = 4.0
+MIN_TIMEOUT_S = 30.0
+
+
+def auto_timeout(expert_time_s: float) -> float:
+    """[s] from the goal to give up on a flight whose expert takes ``expert_time_s``."""
+    return max(MIN_TIMEOUT_S, TIMEOUT_FACTOR * expert_time_s)
 
 
 @dataclass
@@ -181,6 +192,7 @@ class Flight:
         self.trajectories: list[Trajectory] = []
         self.previous: Trajectory | None = None
         self.frame_id = 0
+        self.mapped_id = -1  # the newest frame the mapping took
         self.next_camera = 0.0
         self.next_gateway = 0.0
         self.next_plan = 0.0
@@ -262,11 +274,7 @@ class Flight:
 
     def _next_frame_to_map(self) -> RgbdFrame | None:
         """The newest delivered frame not yet mapped (with its reliability map for 'full')."""
-        mapped = getattr(self, "_mapped_id", -1)
-        candidates = sorted(
-            (fid for fid, (frame, _) in self.frames.items() if fid > mapped and frame is not None),
-            reverse=True,
-        )
+        candidates = sorted((fid for fid in self.frames if fid > self.mapped_id), reverse=True)
         for fid in candidates:
             frame = self.frames[fid][0]
             if not self._delivered(fid):
@@ -280,7 +288,7 @@ class Flight:
         return all(m.frame_id != frame_id for _, m in self.camera.outbox)
 
     def _map(self, t: float, frame: RgbdFrame) -> None:
-        self._mapped_id = frame.frame_id
+        self.mapped_id = frame.frame_id
         rel = self.maps.get(frame.frame_id) if self.c.mapping_uses_reliability else None
         position = self.state.pose.position if self.state is not None else None
         try:

@@ -29,6 +29,7 @@ from trustnav_eval.flights.suites import (
     tuned_layouts,
 )
 from trustnav_eval.flights.worker import Job, Worker, limit_threads
+from trustnav_sim.dataset import code_version
 
 logger = logging.getLogger(__name__)
 
@@ -57,7 +58,7 @@ class RunConfig:
     ablations: tuple[str, ...] = ()
     baseline_flights: int | None = None  # methods other than ours on the first N flights only
     ablation_flights: int | None = None  # ablations on the first N flights only
-    timeout_s: float = 90.0
+    timeout_s: float | None = None  # None: auto_timeout of each flight's expert time
     latency: Latency = field(default_factory=Latency)
     workers: int = 2
     ray_address: str | None = None
@@ -69,6 +70,8 @@ class RunConfig:
         for key in ("out", "workers", "ray_address"):
             data.pop(key)
         data["scene_files"] = str(self.scene_files) if self.scene_files else None
+        # A run's flights come from one code: --resume refuses another.
+        data["code"] = code_version()
         return json.loads(json.dumps(data))
 
     def settings(self) -> FlightSettings:
@@ -139,7 +142,7 @@ def prepare(config: RunConfig, resume: bool) -> None:
             )
         # A longer run or more methods extend it; anything else would mix different flights.
         mine = config.recorded()
-        fixed = ("suite", "scene_files", "seed", "pairs_per_scene", "timeout_s", "latency")
+        fixed = ("code", "suite", "scene_files", "seed", "pairs_per_scene", "timeout_s", "latency")
         changed = [k for k in fixed if recorded.get(k) != mine.get(k)]
         if changed:
             raise RunError(
@@ -150,6 +153,7 @@ def prepare(config: RunConfig, resume: bool) -> None:
     elif resume and out.exists() and any(out.iterdir()):
         raise RunError(f"{out} holds no run to resume ({RUN_FILE} missing)")
     out.mkdir(parents=True, exist_ok=True)
+    # On --resume the fixed fields are equal; more flights, methods or ablations extend the run.
     run_file.write_text(json.dumps(config.recorded(), indent=2) + "\n")
 
 
@@ -220,14 +224,18 @@ def _as_done(futures):
 
 
 def jobs_for(config: RunConfig, specs: list[FlightSpec]) -> list[Job]:
-    """ours (and every other method) on the flights, then each ablation of ours."""
-    jobs = []
-    for name in config.methods:
-        count = len(specs) if name == "ours" else (config.baseline_flights or len(specs))
-        jobs += [Job(spec, name) for spec in specs[:count]]
-    for ablation in config.ablations:
-        count = config.ablation_flights or len(specs)
-        jobs += [Job(spec, "ours", ablation) for spec in specs[:count]]
+    """The run's jobs in the order they are flown: ours on every flight first, then flight by
+    flight every other method and every ablation, so a run stopped early still compares them
+    on the same first flights."""
+    others = [name for name in config.methods if name != "ours"]
+    jobs = [Job(spec, "ours") for spec in specs] if "ours" in config.methods else []
+    baseline_n = config.baseline_flights or len(specs)
+    ablation_n = config.ablation_flights or len(specs)
+    for i, spec in enumerate(specs):
+        if i < baseline_n:
+            jobs += [Job(spec, name) for name in others]
+        if i < ablation_n:
+            jobs += [Job(spec, "ours", ablation) for ablation in config.ablations]
     return jobs
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trustnav_eval.flights.loop import Components, Flight, FlightSettings
+from trustnav_eval.flights.loop import Components, Flight, FlightSettings, auto_timeout
 from trustnav_eval.flights.methods import method, resolve_ablation, stack_config
 from trustnav_eval.flights.metrics import flight_metrics
 from trustnav_eval.flights.suites import FlightSpec
@@ -171,6 +171,9 @@ class Worker:
             "expert_time_s": job.spec.expert_time_s,
             "expert_length_m": job.spec.expert_length_m,
         }
+        if settings.timeout_s is None:
+            settings = replace(settings, timeout_s=auto_timeout(job.spec.expert_time_s))
+        row["timeout_s"] = settings.timeout_s
         try:
             components, truth = self.components(job)
             flight = Flight(components, job.spec.goal, settings, on_message)
