@@ -185,7 +185,9 @@ def test_ray_flies_the_same_flight(scenes, tmp_path):
     common = ["--scene-files", str(scenes), "--flights", "1", "--timeout", "25"]
     local = eval_flights(*common, "--workers", "1", "--out", str(tmp_path / "local"))
     assert local.returncode == 0, local.stderr
-    on_ray = eval_flights(*common, "--workers", "1", "--ray", "local", "--out", str(tmp_path / "ray"))
+    on_ray = eval_flights(
+        *common, "--workers", "1", "--ray", "local", "--out", str(tmp_path / "ray")
+    )
     assert on_ray.returncode == 0, on_ray.stderr
     a, b = rows(tmp_path / "local"), rows(tmp_path / "ray")
     assert sorted(a) == sorted(b) and len(a) == 1

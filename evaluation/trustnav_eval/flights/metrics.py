@@ -141,7 +141,9 @@ def aggregate(rows: Iterable[dict]) -> dict:
         "median_time_ratio": median("time_ratio"),
         "median_length_ratio": median("length_ratio"),
         "mean_altitude_error_m": (
-            round(float(np.nanmean([r["altitude_error_m"] for r in rows])), 4) if n else None
+            round(float(np.nanmean([r.get("altitude_error_m", np.nan) for r in rows])), 4)
+            if n
+            else None
         ),
         "c2t_p50_ms": median("c2t_p50_ms"),
     }

@@ -13,6 +13,8 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
+import numpy as np
+
 from trustnav_eval.flights.metrics import aggregate
 
 CSV_COLUMNS = (
@@ -97,12 +99,32 @@ def ablation_table(rows: list[dict]) -> dict[str, dict]:
             "off": off,
             "on": on,
             "success_delta": _delta(off["success_rate"], on["success_rate"]),
+            "success_delta_ci95": paired_delta_ci(paired, base, "success"),
             "contact_delta": _delta(off["contact_rate"], on["contact_rate"]),
+            "contact_delta_ci95": paired_delta_ci(paired, base, "contact"),
             "flights_changed": sum(
                 1 for r in paired if bool(r.get("success")) != bool(ours[r["flight_id"]]["success"])
             ),
         }
     return table
+
+
+def paired_delta_ci(
+    off: list[dict], on: list[dict], key: str, resamples: int = 2000
+) -> list[float] | None:
+    """95 % bootstrap interval of rate(off) - rate(on) over the same flights (resampled in
+    pairs, a fixed seed: the report is reproducible)."""
+    if not off:
+        return None
+    a = np.array([bool(r.get(key)) for r in off], dtype=np.float64)
+    b = np.array([bool(r.get(key)) for r in on], dtype=np.float64)
+    rng = np.random.default_rng(0)
+    picks = rng.integers(0, len(a), size=(resamples, len(a)))
+    deltas = a[picks].mean(axis=1) - b[picks].mean(axis=1)
+    return [
+        round(float(np.percentile(deltas, 2.5)), 4),
+        round(float(np.percentile(deltas, 97.5)), 4),
+    ]
 
 
 def _delta(a, b):
@@ -172,8 +194,8 @@ def markdown(result: dict, command: str) -> str:
             "",
             "## Ablations (ours with one rule off, on the same flights)",
             "",
-            "| switched off | flights | success off | success on | Δ success | contact off | "
-            "contact on | Δ contact | flights changed |",
+            "| switched off | flights | success off | success on | Δ success [95 %] | "
+            "contact off | contact on | Δ contact [95 %] | flights changed |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
         for name, a in result["ablations"].items():
@@ -181,16 +203,21 @@ def markdown(result: dict, command: str) -> str:
                 f"| {name} | {a['n_flights']} | "
                 f"{_pct(a['off']['success_rate'], a['off']['success_ci95'])} | "
                 f"{_pct(a['on']['success_rate'], a['on']['success_ci95'])} | "
-                f"{_signed(a['success_delta'])} | "
+                f"{_signed(a['success_delta'], a['success_delta_ci95'])} | "
                 f"{_pct(a['off']['contact_rate'], a['off']['contact_ci95'])} | "
                 f"{_pct(a['on']['contact_rate'], a['on']['contact_ci95'])} | "
-                f"{_signed(a['contact_delta'])} | {a['flights_changed']} |"
+                f"{_signed(a['contact_delta'], a['contact_delta_ci95'])} | {a['flights_changed']} |"
             )
     return "\n".join(lines) + "\n"
 
 
-def _signed(delta) -> str:
-    return "–" if delta is None else f"{100 * delta:+.1f} pts"
+def _signed(delta, ci=None) -> str:
+    if delta is None:
+        return "–"
+    text = f"{100 * delta:+.1f} pts"
+    if ci:
+        text += f" [{100 * ci[0]:+.1f}, {100 * ci[1]:+.1f}]"
+    return text
 
 
 def gallery(rows: list[dict], path: Path, scenes: dict, max_panels: int = 48) -> int:
