@@ -29,7 +29,6 @@ from trustnav_eval.flights.suites import (
     tuned_layouts,
 )
 from trustnav_eval.flights.worker import Job, Worker, limit_threads
-from trustnav_sim.dataset import code_version
 
 logger = logging.getLogger(__name__)
 
@@ -71,11 +70,45 @@ class RunConfig:
             data.pop(key)
         data["scene_files"] = str(self.scene_files) if self.scene_files else None
         # A run's flights come from one code: --resume refuses another.
-        data["code"] = code_version()
+        data["code"] = code_fingerprint()
         return json.loads(json.dumps(data))
 
     def settings(self) -> FlightSettings:
         return FlightSettings(timeout_s=self.timeout_s, latency=self.latency)
+
+
+#: the packages whose code and shipped models decide a flight
+_PACKAGES = (
+    "trustnav",
+    "trustnav_schemas",
+    "trustnav_bus",
+    "trustnav_sim",
+    "trustnav_reliability",
+    "trustnav_mapping",
+    "trustnav_planner",
+    "trustnav_gateway",
+    "trustnav_eval",
+)
+
+
+def code_fingerprint() -> str:
+    """sha256 (16 hex digits) of every Python file, scene, model card and checkpoint of the
+    packages a flight runs: equal exactly when the flights would be (docs do not count)."""
+    import hashlib
+    import importlib
+
+    digest = hashlib.sha256()
+    for name in _PACKAGES:
+        root = Path(importlib.import_module(name).__file__).parent
+        files = [
+            f
+            for f in sorted(root.rglob("*"))
+            if f.suffix in (".py", ".json", ".safetensors") and "__pycache__" not in f.parts
+        ]
+        for f in files:
+            digest.update(f"{name}/{f.relative_to(root)}".encode())
+            digest.update(f.read_bytes())
+    return digest.hexdigest()[:16]
 
 
 def suite_layouts(config: RunConfig) -> list[LayoutSource]:
