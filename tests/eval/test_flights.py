@@ -128,9 +128,7 @@ def test_a_folder_holding_a_run_is_not_overwritten(scenes, tmp_path):
 
 
 def _workers(parent: psutil.Process) -> list[psutil.Process]:
-    return [
-        p for p in parent.children(recursive=True) if "multiprocessing" in " ".join(p.cmdline())
-    ]
+    return [p for p in parent.children(recursive=True) if "spawn_main" in " ".join(p.cmdline())]
 
 
 @pytest.mark.slow
