@@ -148,6 +148,14 @@ def flights(
     resume: Annotated[
         bool, typer.Option("--resume", help="Go on with the run in --out: fly what is missing.")
     ] = False,
+    report_only: Annotated[
+        bool,
+        typer.Option(
+            "--report",
+            help="Only write the reports of the run in --out from the flights it has (a run "
+            "stopped early, or flown by older code), flying nothing.",
+        ),
+    ] = False,
     only: Annotated[
         str | None,
         typer.Option(
@@ -169,16 +177,13 @@ def flights(
     Writes DIR/flights.jsonl (streamed), flights.csv, flights.json, report.md and failures.png.
     Example: trustnav eval flights --suite val --flights 40 --method ours --method
     classical-depth --ablate group:supervisor --out runs/val40"""
+    from trustnav_bus import setup_logging
     from trustnav_eval.flights.loop import Latency
     from trustnav_eval.flights.methods import UnknownName, method, resolve_ablation
     from trustnav_eval.flights.runner import RunConfig, RunError
     from trustnav_eval.flights.suites import SUITES, SuiteError
 
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.WARNING,
-        stream=sys.stderr,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    setup_logging(verbose, default_level=logging.WARNING)
     if list_ablations:
         _list_ablations()
         return
@@ -196,8 +201,8 @@ def flights(
     except UnknownName as error:
         raise _fail(str(error)) from None
     if out is None:
-        if resume or only:
-            raise _fail("--resume and --only need --out: the run folder to go on with")
+        if resume or only or report_only:
+            raise _fail("--resume, --only and --report need --out: the run folder to go on with")
         out = Path("runs") / f"flights-{suite}-{time.strftime('%Y%m%d-%H%M%S')}"
     config = RunConfig(
         out=out,
@@ -220,7 +225,7 @@ def flights(
         if only:
             _only(config, only, methods[0], ablations[0] if ablations else "")
             return
-        result = _run(config, resume, as_json)
+        result = _report(config, as_json) if report_only else _run(config, resume, as_json)
     except (RunError, SuiteError) as error:
         raise _fail(str(error)) from None
     if as_json:
@@ -228,7 +233,7 @@ def flights(
 
 
 def _run(config, resume: bool, quiet: bool) -> dict:
-    from trustnav_eval.flights import report, runner
+    from trustnav_eval.flights import runner
 
     runner.check_inputs(config)
     runner.prepare(config, resume)
@@ -241,14 +246,32 @@ def _run(config, resume: bool, quiet: bool) -> dict:
             )
         jobs = runner.jobs_for(config, specs)
         rows = runner.fly_all(config, jobs, update)
+    return _write_reports(config, specs, rows, config.recorded(), quiet)
+
+
+def _report(config, quiet: bool) -> dict:
+    """--report: the outputs of the flights already in the run folder, flying nothing."""
+    from trustnav_eval.flights import runner
+    from trustnav_eval.flights.suites import FlightSpec
+
+    run_file = config.out / runner.RUN_FILE
+    if not run_file.is_file():
+        raise runner.RunError(f"{config.out} holds no run ({runner.RUN_FILE} missing)")
+    rows = runner._read_jsonl(config.out / runner.FLIGHTS_FILE)
+    specs = [FlightSpec.from_json(r) for r in runner._read_jsonl(config.out / runner.PAIRS_FILE)]
+    return _write_reports(config, specs, rows, json.loads(run_file.read_text()), quiet)
+
+
+def _write_reports(config, specs, rows: list[dict], run: dict, quiet: bool) -> dict:
+    from trustnav_eval.flights import report
+
+    failed_layouts = {r["layout"] for r in rows if not r.get("success")}
     scenes = {}
     for spec in specs:
-        if spec.layout.layout_id not in scenes and any(
-            r["layout"] == spec.layout.layout_id and not r.get("success") for r in rows
-        ):
+        if spec.layout.layout_id in failed_layouts and spec.layout.layout_id not in scenes:
             scenes[spec.layout.layout_id] = spec.layout.load()
     command = "trustnav eval flights " + " ".join(shlex.quote(a) for a in sys.argv[3:])
-    result = report.write_all(rows, config.out, config.recorded(), command, scenes)
+    result = report.write_all(rows, config.out, run, command, scenes)
     if not quiet:
         typer.echo(
             f"{result['n_flights']} flights of ours: success {_rate(result, 'success')}, "
@@ -322,25 +345,9 @@ def _only(config, flight_id: str, method_name: str, ablation: str) -> None:
         )
 
 
-#: the per-flight fields that must repeat exactly (wall times excepted)
-OUTCOME_FIELDS = (
-    "reached",
-    "contact",
-    "min_clearance_m",
-    "time_s",
-    "path_length_m",
-    "stall_s",
-    "orbit",
-    "altitude_error_m",
-    "plans",
-    "degraded_share",
-    "refusals",
-    "c2t_p50_ms",
-    "sim_s",
-)
-
-
 def _outcome_differences(a: dict, b: dict) -> list[str]:
+    from trustnav_eval.flights.metrics import OUTCOME_FIELDS
+
     return [f"{k} {a.get(k)} vs {b.get(k)}" for k in OUTCOME_FIELDS if a.get(k) != b.get(k)]
 
 

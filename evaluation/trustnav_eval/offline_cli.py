@@ -8,21 +8,12 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 logger = logging.getLogger(__name__)
-
-
-def _setup_logging(verbose: bool = False) -> None:
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO,
-        stream=sys.stderr,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
 
 
 class _progress_bar:
@@ -103,7 +94,9 @@ def planner(
     """Score ours (ego/delta; full, without reliability, without guidance), the visual-only and
     classical-depth baselines and the expert on held-out samples, from stereo depth and the
     student's reliability map, against the true scene geometry (glass is a wall)."""
-    _setup_logging(verbose)
+    from trustnav_bus import setup_logging
+
+    setup_logging(verbose)
     from trustnav_eval.planner_eval import EvaluationError, run_evaluation, write_report
     from trustnav_schemas.dataset import DatasetError
 
@@ -159,9 +152,10 @@ def mapping(
 ) -> None:
     """ESDF error against the scenes' true signed distance where depth is valid and reliable, and
     the share of glass surface in view that the hard layer covers, with and without reliability."""
+    from trustnav_bus import setup_logging
     from trustnav_eval.mapping_eval import run_evaluation
 
-    _setup_logging()
+    setup_logging()
     try:
         result = run_evaluation(data, split, reliability_ckpt, max_frames)
     except (ValueError, RuntimeError) as error:  # DatasetError and SceneError are ValueErrors

@@ -1,5 +1,6 @@
 """The zenoh runtime every trustnav service shares: settings, typed publish/subscribe, status, liveliness."""
 
+from trustnav_bus.logs import setup_logging
 from trustnav_bus.node import Latest, Node, Publisher, Queryable, RequestError, Subscription
 from trustnav_bus.settings import BusSettings, ServiceSettings, SettingsError
 
@@ -13,4 +14,5 @@ __all__ = [
     "ServiceSettings",
     "SettingsError",
     "Subscription",
+    "setup_logging",
 ]

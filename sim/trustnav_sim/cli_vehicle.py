@@ -7,7 +7,6 @@ README for pointing the gateway at SITL or a real vehicle instead). Imports fast
 from __future__ import annotations
 
 import logging
-import sys
 import threading
 from pathlib import Path
 from typing import Annotated
@@ -27,14 +26,6 @@ MavlinkOption = Annotated[
         "udpin:HOST:PORT, tcpin:HOST:PORT (serve like SITL's tcp:5760).",
     ),
 ]
-
-
-def _setup_logging(verbose: bool) -> None:
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO,
-        stream=sys.stderr,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
 
 
 def _parse_start(text: str) -> tuple[float, float, float]:
@@ -66,9 +57,10 @@ def vehicle(
     """Fly a simulated ArduPilot Copter (the quadrotor model at its fixed physics rate) behind a
     MAVLink link: HEARTBEAT, COMMAND_ACK, arming checks, takeoff, land, modes, message intervals,
     SET_POSITION_TARGET_LOCAL_NED and the guided timeout. Not ArduPilot SITL."""
+    from trustnav_bus import setup_logging
     from trustnav_sim.mavlink_vehicle import MavlinkVehicle, SimVehicleConfig
 
-    _setup_logging(verbose)
+    setup_logging(verbose)
     try:
         config = SimVehicleConfig(
             system_id=system_id, start_position=_parse_start(start), start_yaw_rad=yaw
@@ -109,7 +101,7 @@ def vehicle_service(
     from pydantic import Field
     from pydantic_settings import SettingsConfigDict
 
-    from trustnav_bus import Node, ServiceSettings, SettingsError
+    from trustnav_bus import Node, ServiceSettings, SettingsError, setup_logging
     from trustnav_sim.mavlink_vehicle import MODE_NAMES, MavlinkVehicle, SimVehicleConfig
 
     class SimVehicleSettings(ServiceSettings):
@@ -120,7 +112,7 @@ def vehicle_service(
         start: tuple[float, float, float] = Field(default=(0.0, 0.0, 0.0), description="[m] ENU")
         yaw: float = Field(default=0.0, allow_inf_nan=False, description="[rad] ENU start heading")
 
-    _setup_logging(verbose)
+    setup_logging(verbose)
     try:
         settings = SimVehicleSettings.load(
             config, mavlink=mavlink, bus={"namespaces": namespace or None}

@@ -20,7 +20,7 @@ from collections.abc import Callable
 import numpy as np
 
 from trustnav_sim.materials import Material
-from trustnav_sim.scene import Box, Light, Scene, _Builder, _shelf_unit
+from trustnav_sim.scene import Box, Light, Scene, _Builder, _shelf_unit, room_walls
 
 logger = logging.getLogger(__name__)
 
@@ -429,16 +429,7 @@ def _office(b: _Builder, cx: float, cy: float, sx: float, sy: float, hall_h: flo
     roof = bool(b.rng.random() < 0.6)
     door_open = bool(b.rng.random() < 0.6)
     door_wall = int(b.rng.integers(0, 4))
-    x0, y0 = cx - sx / 2, cy - sy / 2
-    # Each wall: whether it runs along x, its fixed coordinate, where it starts, how long it is
-    # (south, east, north, west).
-    walls = [
-        (True, y0, x0, sx),
-        (False, x0 + sx, y0, sy),
-        (True, y0 + sy, x0, sx),
-        (False, x0, y0, sy),
-    ]
-    for k, (along_x, fixed, lo, span) in enumerate(walls):
+    for k, (along_x, fixed, lo, span) in enumerate(room_walls(cx, cy, sx, sy)):
         if k != door_wall:
             _pane_line(b, along_x, fixed, lo, lo + span, pane_h)
             continue

@@ -231,6 +231,20 @@ def _shelf_unit(
             x += w + 0.05
 
 
+def room_walls(
+    cx: float, cy: float, sx: float, sy: float
+) -> list[tuple[bool, float, float, float]]:
+    """The four walls of a room of size (sx, sy) centred on (cx, cy), south, east, north, west:
+    each (runs along x, its fixed coordinate, where it starts, how long it is) [m]."""
+    x0, y0 = cx - sx / 2, cy - sy / 2
+    return [
+        (True, y0, x0, sx),
+        (False, x0 + sx, y0, sy),
+        (True, y0 + sy, x0, sx),
+        (False, x0, y0, sy),
+    ]
+
+
 def _glass_room(b: _Builder, place, hall_height: float, open_width: float) -> None:
     """A room walled in floor-to-head glass panes between thin posts, on the open floor.
 
@@ -246,16 +260,7 @@ def _glass_room(b: _Builder, place, hall_height: float, open_width: float) -> No
     door_wall = int(b.rng.integers(0, 4))
     door_open = bool(b.rng.random() < 0.6)
     post = 0.06
-    # Each wall: whether it runs along x, its fixed coordinate, where it starts, how long it is;
-    # south, east, north, west.
-    x0, y0 = cx - sx / 2, cy - sy / 2
-    walls = [
-        (True, y0, x0, sx),
-        (False, x0 + sx, y0, sy),
-        (True, y0 + sy, x0, sx),
-        (False, x0, y0, sy),
-    ]
-    for k, (along_x, fixed, lo, length) in enumerate(walls):
+    for k, (along_x, fixed, lo, length) in enumerate(room_walls(cx, cy, sx, sy)):
         spans = [(lo, lo + length)]
         if k == door_wall:
             door_w = b.uniform((1.0, 1.4)) if door_open else 0.95

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from testutil import free_port, wait_for_port, wait_until
+from testutil import start_router, stop_process, wait_until
 
 from trustnav.demo.run import OCCUPANCY_CLEARANCE_M, geofences
 from trustnav.demo.world import demo_scene
@@ -57,27 +57,11 @@ GATEWAY_FENCE, PLANNER_FENCE = geofences(SCENE.model_dump()["bounds"])
 PLANNER_CONFIG = {"route_subgoals": True, "seed": 0, "warm_start": False, **PLANNER_FENCE}
 
 
-def _stop(process: subprocess.Popen) -> None:
-    if process.poll() is None:
-        process.terminate()
-    try:
-        process.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        process.wait()
-
-
 @pytest.fixture(scope="module")
 def router_endpoint():
     """One zenoh router (trustnav_bus.router) for the module; conftest's, at module scope."""
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    process = subprocess.Popen([sys.executable, "-m", "trustnav_bus.router", "--listen", endpoint])
-    try:
-        wait_for_port(port)
+    with start_router() as endpoint:
         yield endpoint
-    finally:
-        _stop(process)
 
 
 @pytest.fixture(scope="module")
@@ -111,7 +95,7 @@ def services(router_endpoint, tmp_path_factory):
         if process.poll() is None:
             process.terminate()
     for process in processes.values():
-        _stop(process)
+        stop_process(process)
 
 
 @pytest.fixture

@@ -15,7 +15,7 @@ import psutil
 import pytest
 
 from trustnav.recording.mcapfile import read
-from trustnav_eval.cli import OUTCOME_FIELDS
+from trustnav_eval.flights.metrics import OUTCOME_FIELDS
 from trustnav_sim.scene import Box, Light, Scene, save_scene
 
 TRUSTNAV = [sys.executable, "-m", "trustnav"]
@@ -81,6 +81,14 @@ def test_same_command_same_flights_whatever_the_workers(scenes, tmp_path):
     assert summary["n_flights"] == 2
     for name in ("flights.csv", "flights.json", "report.md"):
         assert (tmp_path / "one" / name).is_file()
+
+    # --report writes the same outputs again from flights.jsonl, flying nothing.
+    written = (tmp_path / "one" / "flights.json").read_text()
+    (tmp_path / "one" / "flights.json").unlink()
+    again = eval_flights("--out", str(tmp_path / "one"), "--report", "--json")
+    assert again.returncode == 0, again.stderr
+    assert json.loads(again.stdout)["ablations"] == json.loads(written)["ablations"]
+    assert json.loads((tmp_path / "one" / "flights.json").read_text()) == json.loads(written)
 
     # --only re-flies one of them bit-identically and records it for Foxglove.
     flight_id = sorted(a)[0][0]

@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 import typer
+from testutil import write_dataset
 from typer.testing import CliRunner
 
 from trustnav_eval import offline_cli
@@ -43,9 +44,8 @@ def test_esdf_error_is_within_a_voxel_and_a_half_without_hazards():
     assert result["esdf_median_abs_error_m"] <= 1.5 * result["voxel_m"]
 
 
-def write_dataset(directory, world: BoxWorld) -> None:
+def write_room_dataset(directory, world: BoxWorld) -> None:
     """A one-scene test split in the trustnav dataset format, with the scene as sim JSON."""
-    dataset = pytest.importorskip("trustnav_schemas.dataset")
     scene_module = pytest.importorskip("trustnav_sim.scene")
     inner = [
         b for b in world.boxes if b.lo[0] >= 0 and b.hi[0] <= 10 and b.lo[1] >= 0 and b.hi[1] <= 10
@@ -84,33 +84,17 @@ def write_dataset(directory, world: BoxWorld) -> None:
                 "scene_id": np.array("room"),
             }
         )
-    record = dataset.write_shard(
+    write_dataset(
         directory,
-        "shards/shard-000000.npz",
-        samples,
-        scene_id="room",
-        scene_index=0,
-        split="test",
+        [("room", "test", samples)],
         resolution=(WIDTH, HEIGHT),
         horizon=4,
-        compress=False,
-    )
-    dataset.write_manifest(
-        directory,
-        {
-            "format": dataset.FORMAT_NAME,
-            "format_version": dataset.FORMAT_VERSION,
-            "resolution": [WIDTH, HEIGHT],
-            "horizon": 4,
-            "dt_s": 0.1,
-            "material_names": {"0": "none", "1": "diffuse", "2": "glass"},
-            "shards": [record.to_json()],
-        },
+        material_names={"0": "none", "1": "diffuse", "2": "glass"},
     )
 
 
 def test_eval_cli_on_a_dataset_directory(tmp_path):
-    write_dataset(tmp_path / "data", BoxWorld.room())
+    write_room_dataset(tmp_path / "data", BoxWorld.room())
     app = typer.Typer()
     app.command("mapping")(offline_cli.mapping)
     app.command("other")(offline_cli.planner)  # two commands, so "mapping" stays a subcommand
@@ -127,21 +111,13 @@ def test_eval_cli_on_a_dataset_directory(tmp_path):
 @pytest.mark.slow  # imports torch and transformers: ~20 s on a shared CPU
 def test_eval_cli_runs_a_reliability_checkpoint(tmp_path):
     checkpoint = pytest.importorskip("trustnav_reliability.checkpoint")
-    from trustnav_reliability.config import StudentConfig
+    from reliability.conftest import tiny_student_config
+
     from trustnav_reliability.model import ReliabilityStudent
 
-    tiny = StudentConfig(
-        input_height=64,
-        input_width=96,
-        hidden_sizes=(8, 16, 24, 32),
-        num_attention_heads=(1, 1, 2, 2),
-        depths=(1, 1, 1, 1),
-        depth_channels=(4, 8, 8, 16),
-        decoder_hidden_size=16,
-        drop_path_rate=0.0,
-    )
-    checkpoint.save_student(tmp_path / "student", ReliabilityStudent(tiny), {"steps": 0})
-    write_dataset(tmp_path / "data", BoxWorld.room())
+    student = ReliabilityStudent(tiny_student_config())
+    checkpoint.save_student(tmp_path / "student", student, {"steps": 0})
+    write_room_dataset(tmp_path / "data", BoxWorld.room())
     app = typer.Typer()
     app.command("mapping")(offline_cli.mapping)
     app.command("other")(offline_cli.planner)  # two commands, so "mapping" stays a subcommand

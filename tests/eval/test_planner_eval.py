@@ -9,7 +9,14 @@ import math
 import numpy as np
 import pytest
 import typer
-from planner.conftest import HEIGHT, HORIZON, R_EGO_CAMERA, WIDTH, make_sample
+from planner.conftest import (
+    HEIGHT,
+    HORIZON,
+    R_EGO_CAMERA,
+    WIDTH,
+    make_sample,
+    write_planner_dataset,
+)
 from planner.helpers import tiny_denoiser_config
 from typer.testing import CliRunner
 
@@ -29,8 +36,7 @@ from trustnav_planner.checkpoint import PlannerCheckpoint, save_checkpoint
 from trustnav_planner.model import ConditionalUnet1D
 from trustnav_planner.representation import Normalizer
 from trustnav_planner.sampler import NoiseScheduleConfig
-from trustnav_schemas.dataset import write_manifest, write_shard
-from trustnav_sim.scene import Box, Light, Scene, save_scene
+from trustnav_sim.scene import Box, Light, Scene
 from trustnav_sim.truth import TrueDistanceField
 
 # A 10 x 10 x 4 m room with a glass pane across x = 3 (0.2 m thick, y in [-1, 1], z in [0, 3]).
@@ -178,38 +184,7 @@ def eval_dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("planner-eval-data")
     rng = np.random.default_rng(1)
     samples = [make_sample(rng, np.pi + rng.uniform(-0.3, 0.3)) for _ in range(3)]
-    record = write_shard(
-        root,
-        "shards/shard-0000.npz",
-        samples,
-        scene_id="scene-0",
-        scene_index=0,
-        split="test",
-        resolution=(WIDTH, HEIGHT),
-        horizon=HORIZON,
-        compress=False,
-    )
-    (root / "scenes").mkdir()
-    room = Scene(
-        name="scene-0",
-        bounds=((-10.0, -10.0, 0.0), (10.0, 10.0, 4.0)),
-        boxes=[Box(center=(4.0, 0.0, 1.5), size=(0.5, 3.0, 3.0), material="glass")],
-        lights=[Light(position=(0.0, 0.0, 3.5), intensity=1.0)],
-    )
-    save_scene(room, root / "scenes" / "scene-0.json")
-    write_manifest(
-        root,
-        {
-            "format": "trustnav-dataset",
-            "format_version": 1,
-            "resolution": [WIDTH, HEIGHT],
-            "horizon": HORIZON,
-            "dt_s": 0.1,
-            "material_names": {"0": "diffuse"},
-            "shards": [record.to_json()],
-        },
-    )
-    return root
+    return write_planner_dataset(root, {"test": samples})
 
 
 def test_missing_or_wrong_variant_names_the_training_command(tmp_path, tiny_checkpoints) -> None:

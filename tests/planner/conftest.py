@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from testutil import write_dataset
 
-from trustnav_schemas.dataset import write_manifest, write_shard
 from trustnav_schemas.geometry import R_FLU_OPTICAL
 
 # Tiny tensors: one intra-op thread avoids oversubscribing the shared cores (20x faster under load).
@@ -46,27 +46,9 @@ def make_sample(rng: np.random.Generator, yaw: float) -> dict:
     }
 
 
-@pytest.fixture(scope="session")
-def tiny_dataset(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("planner-data")
-    rng = np.random.default_rng(0)
-    shards = []
-    counts = {"train": 48, "val": 16}
-    for index, (split, n) in enumerate(counts.items()):
-        samples = [make_sample(rng, rng.uniform(-np.pi, np.pi)) for _ in range(n)]
-        shards.append(
-            write_shard(
-                root,
-                f"shards/shard-{index:04d}.npz",
-                samples,
-                scene_id="scene-0",
-                scene_index=index,
-                split=split,
-                resolution=(WIDTH, HEIGHT),
-                horizon=HORIZON,
-                compress=False,
-            ).to_json()
-        )
+def write_planner_dataset(root: Path, samples: dict[str, list[dict]]) -> Path:
+    """A one-scene dataset at ``root``: a shard of ``samples[split]`` per split, and the scene's file
+    (scene-0, a 20 x 20 x 4 m room with a glass slab across x = 4)."""
     from trustnav_sim.scene import Box, Light, Scene, save_scene
 
     (root / "scenes").mkdir()
@@ -77,18 +59,26 @@ def tiny_dataset(tmp_path_factory) -> Path:
         lights=[Light(position=(0.0, 0.0, 3.5), intensity=1.0)],
     )
     save_scene(room, root / "scenes" / "scene-0.json")
-    write_manifest(
+    return write_dataset(
         root,
-        {
-            "format": "trustnav-dataset",
-            "format_version": 1,
-            "resolution": [WIDTH, HEIGHT],
-            "horizon": HORIZON,
-            "dt_s": DT,
-            "material_names": {"0": "diffuse"},
-            "shards": shards,
-        },
+        [("scene-0", split, split_samples) for split, split_samples in samples.items()],
+        resolution=(WIDTH, HEIGHT),
+        horizon=HORIZON,
+        material_names={"0": "diffuse"},
+        dt_s=DT,
     )
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("planner-data")
+    rng = np.random.default_rng(0)
+    counts = {"train": 48, "val": 16}
+    samples = {
+        split: [make_sample(rng, rng.uniform(-np.pi, np.pi)) for _ in range(n)]
+        for split, n in counts.items()
+    }
+    write_planner_dataset(root, samples)
     features = root / "features"
     features.mkdir()
     for split, n in counts.items():

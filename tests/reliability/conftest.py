@@ -2,12 +2,12 @@
 
 import numpy as np
 import pytest
+from testutil import write_dataset
 
 from trustnav_reliability.config import StudentConfig
 
 
-@pytest.fixture
-def tiny_config() -> StudentConfig:
+def tiny_student_config() -> StudentConfig:
     """A few-thousand-parameter student at 64x96 so tests run in seconds on a shared CPU."""
     return StudentConfig(
         input_height=64,
@@ -19,6 +19,12 @@ def tiny_config() -> StudentConfig:
         decoder_hidden_size=16,
         drop_path_rate=0.0,
     )
+
+
+@pytest.fixture
+def tiny_config() -> StudentConfig:
+    """tiny_student_config(), the student most reliability tests train or run."""
+    return tiny_student_config()
 
 
 def synthetic_sample(rng: np.random.Generator, h: int = 72, w: int = 108) -> dict:
@@ -145,42 +151,20 @@ def write_tiny_dataset(
     directory, scenes: dict[str, int], per_scene: int = 4, h: int = 72, w: int = 108, seed: int = 0
 ):
     """A real trustnav dataset on disk (schema writer): scenes maps split -> number of scenes."""
-    from trustnav_schemas import dataset as ds
-
     rng = np.random.default_rng(seed)
-    records = []
-    index = 0
+    shards = []
     for split, count in scenes.items():
         for _ in range(count):
-            scene_id = f"scene{index:03d}"
+            scene_id = f"scene{len(shards):03d}"
             samples = [full_sample(rng, scene_id, h, w) for _ in range(per_scene)]
-            records.append(
-                ds.write_shard(
-                    directory,
-                    f"shards/shard-{index:04d}.npz",
-                    samples,
-                    scene_id=scene_id,
-                    scene_index=index,
-                    split=split,
-                    resolution=(w, h),
-                    horizon=4,
-                    compress=False,
-                )
-            )
-            index += 1
-    ds.write_manifest(
+            shards.append((scene_id, split, samples))
+    return write_dataset(
         directory,
-        {
-            "format": ds.FORMAT_NAME,
-            "format_version": ds.FORMAT_VERSION,
-            "resolution": [w, h],
-            "horizon": 4,
-            "dt_s": 0.1,
-            "material_names": {str(k): v for k, v in MATERIAL_NAMES.items()},
-            "shards": [r.to_json() for r in records],
-        },
+        shards,
+        resolution=(w, h),
+        horizon=4,
+        material_names={str(k): v for k, v in MATERIAL_NAMES.items()},
     )
-    return directory
 
 
 @pytest.fixture

@@ -21,6 +21,22 @@ STALL_MIN_S = 5.0
 #: orbiting: more path than ORBIT_FACTOR x ORBIT_RADIUS_M flown within ORBIT_RADIUS_M of the goal
 ORBIT_RADIUS_M = 2.0
 ORBIT_FACTOR = 3.0
+#: the per-flight fields that repeat exactly when a flight is flown again (wall times do not)
+OUTCOME_FIELDS = (
+    "reached",
+    "contact",
+    "min_clearance_m",
+    "time_s",
+    "path_length_m",
+    "stall_s",
+    "orbit",
+    "altitude_error_m",
+    "plans",
+    "degraded_share",
+    "refusals",
+    "c2t_p50_ms",
+    "sim_s",
+)
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:

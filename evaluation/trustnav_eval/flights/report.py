@@ -15,37 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
-from trustnav_eval.flights.metrics import aggregate
+from trustnav_eval.flights.metrics import OUTCOME_FIELDS, aggregate
 
+#: flights.csv: the job, the outcome fields, then the expert's reference and the run's cost
 CSV_COLUMNS = (
-    "flight_id",
-    "suite",
-    "family",
-    "layout",
-    "method",
-    "ablation",
-    "crosses",
-    "reached",
-    "contact",
-    "success",
-    "min_clearance_m",
-    "time_s",
-    "path_length_m",
-    "expert_time_s",
-    "expert_length_m",
-    "time_ratio",
-    "length_ratio",
-    "stall_s",
-    "orbit",
-    "altitude_error_m",
-    "plans",
-    "degraded_share",
-    "refusals",
-    "c2t_p50_ms",
-    "c2t_p95_ms",
-    "sim_s",
-    "wall_s",
-    "error",
+    *("flight_id", "suite", "family", "layout", "method", "ablation", "crosses", "success"),
+    *OUTCOME_FIELDS,
+    *("time_ratio", "length_ratio", "expert_time_s", "expert_length_m", "c2t_p95_ms"),
+    *("timeout_s", "wall_s", "error"),
 )
 
 

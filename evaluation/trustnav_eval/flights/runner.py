@@ -361,12 +361,7 @@ def _fly_local(config: RunConfig, todo: list[Job], settings: FlightSettings):
 
 def _died(job: Job) -> dict:
     return {
-        "flight_id": job.spec.flight_id,
-        "suite": job.spec.suite,
-        "family": job.spec.family,
-        "layout": job.spec.layout.layout_id,
-        "method": job.method,
-        "ablation": job.ablation,
+        **job.row(),
         "error": f"its worker died {RETRIES + 1} times (killed, or out of memory)",
         "worker_died": True,
     }

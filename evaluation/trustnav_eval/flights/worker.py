@@ -42,6 +42,23 @@ class Job:
     def key(self) -> tuple[str, str, str]:
         return (self.spec.flight_id, self.method, self.ablation)
 
+    def row(self) -> dict:
+        """The job's columns of its flights.jsonl row (the metrics follow them)."""
+        spec = self.spec
+        return {
+            "flight_id": spec.flight_id,
+            "suite": spec.suite,
+            "family": spec.family,
+            "layout": spec.layout.layout_id,
+            "method": self.method,
+            "ablation": self.ablation,
+            "crosses": ",".join(spec.crosses),
+            "start": list(spec.start),
+            "goal": list(spec.goal),
+            "expert_time_s": spec.expert_time_s,
+            "expert_length_m": spec.expert_length_m,
+        }
+
     @property
     def noise_seed(self) -> int:
         """The planner's sampling seed: the flight's own, the same for every method."""
@@ -158,19 +175,7 @@ class Worker:
     def fly(self, job: Job, settings: FlightSettings, on_message=None) -> dict:
         """One row of flights.jsonl: the job, its metrics, its wall time; or its error."""
         started = time.perf_counter()
-        row = {
-            "flight_id": job.spec.flight_id,
-            "suite": job.spec.suite,
-            "family": job.spec.family,
-            "layout": job.spec.layout.layout_id,
-            "method": job.method,
-            "ablation": job.ablation,
-            "crosses": ",".join(job.spec.crosses),
-            "start": list(job.spec.start),
-            "goal": list(job.spec.goal),
-            "expert_time_s": job.spec.expert_time_s,
-            "expert_length_m": job.spec.expert_length_m,
-        }
+        row = job.row()
         if settings.timeout_s is None:
             settings = replace(settings, timeout_s=auto_timeout(job.spec.expert_time_s))
         row["timeout_s"] = settings.timeout_s

@@ -8,21 +8,12 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 log = logging.getLogger(__name__)
-
-
-def _setup_logging(verbose: bool = False) -> None:
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO,
-        stream=sys.stderr,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
 
 
 def service(
@@ -43,10 +34,10 @@ def service(
 ) -> None:
     """Fuse camera/rgbd and reliability/map into the two-layer ESDF: publishes mapping/esdf and
     answers mapping/query (distance and gradient at points)."""
-    from trustnav_bus import SettingsError
+    from trustnav_bus import SettingsError, setup_logging
     from trustnav_mapping.service import MappingSettings, run
 
-    _setup_logging(verbose)
+    setup_logging(verbose)
     try:
         settings = MappingSettings.load(config, bus={"namespaces": namespace or None})
     except SettingsError as error:
@@ -65,9 +56,10 @@ def bench(
 ) -> None:
     """Milliseconds per full update (integration + both ESDF layers) on the default grid at
     320x240 and 640x480, from synthetic depth of a box world with a glass pane, and peak memory."""
+    from trustnav_bus import setup_logging
     from trustnav_mapping.bench import run_bench
 
-    _setup_logging()
+    setup_logging()
     result = run_bench(frames=frames, edt_threads=threads)
     if as_json:
         typer.echo(json.dumps(result))

@@ -8,21 +8,12 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
 logger = logging.getLogger(__name__)
-
-
-def _setup_logging(verbose: bool = False) -> None:
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO,
-        stream=sys.stderr,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
 
 
 def _read_json_object(path: Path, what: str) -> dict[str, Any]:
@@ -93,7 +84,9 @@ def train(
 ) -> None:
     """Train the planner's denoiser (DDPM loss + smoothness, origin, speed and L_safe terms) and write
     safetensors weights and a JSON model card to OUT. Runs unchanged under torchrun."""
-    _setup_logging(verbose)
+    from trustnav_bus import setup_logging
+
+    setup_logging(verbose)
     if no_reliability and visual_only:
         raise typer.BadParameter(
             "--no-reliability and --visual-only are different variants; pick one"
@@ -181,7 +174,9 @@ def bench(
     """Plan latency for K candidates with guidance: from noise at the default steps and warm-started
     at the fast steps (median, p95), and peak memory. The quality cost of the fast setting (mean
     chosen-candidate costs on the benchmark scene) goes to stderr."""
-    _setup_logging()
+    from trustnav_bus import setup_logging
+
+    setup_logging()
     from trustnav_planner.bench import SimulatorMissing, run_bench, simulator_truth
     from trustnav_planner.sampler import BACKENDS
 
@@ -265,10 +260,10 @@ def service(
 ) -> None:
     """Plan towards planner/goal from vehicle/state, mapping/esdf and reliability/map: publishes
     planner/trajectory at the replan rate and on each new goal, and answers planner/plan."""
-    from trustnav_bus import SettingsError
+    from trustnav_bus import SettingsError, setup_logging
     from trustnav_planner.service import PlannerSettings, run
 
-    _setup_logging(verbose)
+    setup_logging(verbose)
     try:
         settings = PlannerSettings.load(
             config, checkpoint=checkpoint, bus={"namespaces": namespace or None}

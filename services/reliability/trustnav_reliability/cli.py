@@ -8,21 +8,12 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
 logger = logging.getLogger(__name__)
-
-
-def _setup_logging(verbose: bool = False) -> None:
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO,
-        stream=sys.stderr,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
 
 
 def _read_json_object(path: Path, what: str) -> dict[str, Any]:
@@ -84,7 +75,9 @@ def train(
 
     Runs unchanged under torchrun (DDP); writes model.safetensors and model_card.json to --out
     after every epoch, with validation metrics."""
-    _setup_logging()
+    from trustnav_bus import setup_logging
+
+    setup_logging()
     from trustnav_reliability.checkpoint import read_card
     from trustnav_reliability.config import StudentConfig
     from trustnav_reliability.data import AugmentConfig
@@ -147,7 +140,9 @@ def evaluate(
 ) -> None:
     """Score a student against the dataset's teacher maps: MAE, unreliable-region IoU at tau_h and
     tau_s, per-material recall, diffuse false-alarm rate and calibration error."""
-    _setup_logging()
+    from trustnav_bus import setup_logging
+
+    setup_logging()
     from trustnav_reliability.evaluate import evaluate as run_evaluate
 
     try:
@@ -186,7 +181,9 @@ def bench(
     prompts) and DINOv2-B teachers, their ratio and peak memory. A frame goes through the shipped
     pipeline: resized to the checkpoint's input resolution (network_input), the map upsampled
     back; student_ms_native runs the network at the frame's own resolution instead."""
-    _setup_logging()
+    from trustnav_bus import setup_logging
+
+    setup_logging()
     from trustnav_reliability.bench import compare_variants, run_bench
 
     if backend not in ("onnx", "eager"):
@@ -223,8 +220,9 @@ def service(
 ) -> None:
     """Run the student on camera/rgbd (newest frame only) and publish reliability/map: the map at
     the frame's resolution, F_I and F_S tokens, source frame id and stamp, model id."""
-    _setup_logging(verbose)
-    from trustnav_bus import SettingsError
+    from trustnav_bus import SettingsError, setup_logging
+
+    setup_logging(verbose)
     from trustnav_reliability.checkpoint import CheckpointError
     from trustnav_reliability.service import ReliabilitySettings, run
 
@@ -259,7 +257,9 @@ def features(
 ) -> None:
     """Export the student's planner features F_I and F_S for every sample (what
     `trustnav train planner --features` reads)."""
-    _setup_logging()
+    from trustnav_bus import setup_logging
+
+    setup_logging()
     from rich.progress import Progress
 
     from trustnav_reliability.features import export_features

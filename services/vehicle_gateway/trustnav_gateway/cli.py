@@ -9,7 +9,6 @@ from __future__ import annotations
 import itertools
 import json
 import logging
-import sys
 import time
 from pathlib import Path
 from typing import Annotated
@@ -37,14 +36,6 @@ TimeoutOption = Annotated[
 ]
 
 
-def _setup_logging(verbose: bool = False) -> None:
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO,
-        stream=sys.stderr,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
-
-
 def service(
     mavlink: Annotated[
         str | None,
@@ -70,10 +61,10 @@ def service(
     """MAVLink gateway to ArduPilot with the safety supervisor: publishes vehicle/state,
     vehicle/safety and vehicle/command_result; takes vehicle/command (topic and queryable) and
     planner/trajectory, streaming setpoints only for plans the supervisor accepts."""
-    from trustnav_bus import SettingsError
+    from trustnav_bus import SettingsError, setup_logging
     from trustnav_gateway.service import GatewaySettings, run
 
-    _setup_logging(verbose)
+    setup_logging(verbose)
     try:
         settings = GatewaySettings.load(
             config, mavlink=mavlink, bus={"namespaces": [namespace] if namespace else None}
@@ -273,9 +264,10 @@ def pattern(
     """Fly a test pattern from where the vehicle holds, publishing trajectories as the planner
     does (2 s horizon at 10 Hz); stop publishing mid-leg at speed and watch the brake and hold.
     Prints {"rms_error_m", "max_error_m", "hold_after_s", "rejected": [...], ...}."""
+    from trustnav_bus import setup_logging
     from trustnav_gateway.pattern import run_pattern
 
-    _setup_logging()
+    setup_logging()
     if kind not in ("line", "square"):
         raise typer.BadParameter(f"pattern must be 'line' or 'square', got {kind!r}")
     with _node(namespace, connect) as node:
