@@ -23,7 +23,7 @@ from trustnav_mapping.projection import world_rays
 
 log = logging.getLogger(__name__)
 
-#: a glass cell counts as detected when a hard obstacle lies within this distance [m] (issue 5)
+#: a glass cell counts as detected when a hard obstacle lies within this distance [m]
 GLASS_DETECTION_RADIUS_M = 0.3
 
 SignedDistance = Callable[[np.ndarray], np.ndarray]

@@ -374,8 +374,8 @@ def test_a_vehicle_held_by_refused_plans_turns_to_look_where_they_were_blocked()
 
 
 def test_plans_refused_by_the_limits_or_the_geofence_turn_the_vehicle_where_they_head():
-    # mirror_corridor (session 12): held facing a wall, the route's sub-goal behind the camera,
-    # every plan refused by the geofence; the heading never changed for 200 s.
+    # As in mirror_corridor: held facing a wall, the route's sub-goal behind the camera, every
+    # plan refused by the geofence; without this the heading never changes.
     sup = Supervisor(SupervisorConfig(look_sweep_deg=0.0, geofence_min=(-20.0, -0.3, 0.0)))
     south_east = np.arange(21)[:, None] * [0.1, -0.1, 0.0] + [0.0, 0.0, 1.5]
     assert not sup.offer(Plan.from_arrays(T0, 0.1, south_east, None), T0, flying())

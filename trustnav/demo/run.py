@@ -54,8 +54,8 @@ class DemoConfig:
     startup_timeout_s: float = 120.0
     kill: list[tuple[str, float]] = field(default_factory=list)
     port: int | None = None
-    # The recording of a 240 s flight reached 1.3 GB (session 11); a full disk crashed the
-    # report after the flight. 0: no check.
+    # A 240 s flight's recording reaches about 1.3 GB, and a full disk would lose the report
+    # after the flight. 0: no check.
     min_free_gb: float = 2.0
 
 
@@ -96,9 +96,9 @@ def _vehicle_starts(scene, count: int, start) -> list[tuple[float, float, float]
 #: [m] the gateway refuses a plan through a voxel whose hard distance is at or below this: one
 #: voxel of the mapping's 0.1 m grid, so a plan may not pass through a voxel beside an obstacle
 #: voxel. The planner keeps its radius where it can; where no candidate does it sends the
-#: cheapest, reported as degraded, and with 0 the gateway flew one that read 0.10 m beside
-#: mirror_corridor's lintel (0.07 m of true clearance, a contact; session 7). With the body's
-#: 0.2 m, two voxels, the vehicle held beside the phantom obstacles near that scene's goal.
+#: cheapest, reported as degraded, and with 0 the gateway flies one that reads 0.10 m beside
+#: mirror_corridor's lintel (0.07 m of true clearance: a contact). With the body's 0.2 m, two
+#: voxels, the vehicle holds beside the phantom obstacles near that scene's goal.
 OCCUPANCY_CLEARANCE_M = 0.1
 
 #: [m] the room's faces are pulled in by this much for the gateway's geofence

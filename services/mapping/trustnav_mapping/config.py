@@ -108,7 +108,7 @@ class MappingConfig(BaseModel):
         description="'border' and 'plane': the region rules run on cells this many image pixels "
         "wide (where the base grid is finer). 2 halves their cost at 320x240 (observe 1.3-1.8 ms "
         "faster on demo frames), but its cells grow the unreliable regions by up to a pixel: four "
-        "mirror_corridor flights took 62-92 s with it, four without it 47-72 s (session 8)",
+        "mirror_corridor demo flights took 62-92 s with it, four without it 47-72 s (2026-12-17)",
     )
     plane_tolerance_m: float = Field(
         0.03,
@@ -163,8 +163,8 @@ class MappingConfig(BaseModel):
         2.0,
         ge=0.0,
         description="voxels within this of the vehicle along every axis are not forgotten: a wall "
-        "beside a vehicle that has hovered for decay_s looking elsewhere is still there (one "
-        "was forgotten so, and flown into) [m]",
+        "beside a vehicle that has hovered for decay_s looking elsewhere is still there (without it, "
+        "one so forgotten is flown into) [m]",
     )
 
     # --- ESDF ------------------------------------------------------------------------------

@@ -477,7 +477,7 @@ def plane_slabs(
     the wall that holds a window, the frame of a mirror, the floor itself. Where a region's ring
     of trusted depth is one plane (region_planes), the region's virtual points fill the slab from
     plane_margin_m in front of that plane to plane_thickness_m behind it, measured along its
-    normal: bounded in space, so a glossy floor no longer fills the air above it and the space
+    normal: bounded in space, so a glossy floor does not fill the air above it and the space
     behind a window is not walled off to far_m. labels: each pixel's region (0: none); rays:
     the pixels' camera-frame rays. Regions whose ring is not one plane, or pixels whose ray meets
     the plane behind the camera or before near_m, get NaN (the caller keeps its other rule).

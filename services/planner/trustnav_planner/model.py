@@ -27,10 +27,9 @@ class DenoiserConfig:
     horizon: int = 32  # H waypoints
     dt_s: float = 0.1  # time between waypoints [s]
     # Temporal U-Net: one level per entry of down_dims, each halves the length. The default
-    # (~0.4M parameters) is sized for the 50 ms budget of a K=16, 10-step guided plan on 2 CPU
-    # cores (a 5M-parameter U-Net takes ~180 ms). Measured per forward at K=16, one thread: the
-    # (32, 64, 128) variant (1.25M) was 3x slower than this; ONNX Runtime was not faster than eager
-    # and torch.compile took minutes to warm up (see bench.py).
+    # (0.29M parameters) keeps a K=16, 7-step guided plan within the planner's 50 ms budget on 2
+    # CPU cores through ONNX Runtime (`trustnav bench planner`, docs/BENCHMARKS.md); a forward of
+    # the (32, 64, 128) variant (1.25M) costs about 3x as much at K=16 on one thread.
     down_dims: tuple[int, ...] = (16, 32, 64)
     # Residual blocks per down and per up level (Diffusion Policy: 2). At these sizes a forward
     # costs per layer more than per channel: one block per level was ~20 % faster at K=16 for the

@@ -65,7 +65,7 @@ class PlannerConfig:
     smoothing: float = 20.0
     # How strongly that fit holds each candidate's end point, relative to `smoothing` (0: free).
     # C_goal acts on the last waypoint only, so guidance leaves a kink there, and the free fit
-    # took about half of it back. Val (ds2 / ds3 / ds4, 300 samples each, session 11), 0 -> 0.3:
+    # took about half of it back. Val (ds2 / ds3 / ds4, 300 samples each, 2026-12-18), 0 -> 0.3:
     # goal 0.494 / 0.508 / 0.649 -> 0.407 / 0.442 / 0.569 m, violation 0.52 / 0.77 / 2.47 ->
     # 0.28 / 0.88 / 2.46 %, mean reliability 0.958 / 0.967 / 0.902 -> 0.951 / 0.966 / 0.885. At 1
     # (goal 0.394 / 0.439 / 0.555 m) the mirror_corridor demo took 59-144 s, at 0.3 37-51 s, at 0
@@ -111,7 +111,7 @@ class PlannerConfig:
     # of 1 - M over its waypoints in front of the camera that took the reliability map (the
     # training's L_safe, on the map given; needs the map's camera geometry), and w_unobserved *
     # its unobserved share (as above). Chosen on the val splits of ds2, ds3 and ds4 (300 samples
-    # each, session 11): from 0 / 0 to 5 / 5, violation 0.69 / 0.88 / 2.74 % -> 0.52 / 0.77 /
+    # each, 2026-12-18): from 0 / 0 to 5 / 5, violation 0.69 / 0.88 / 2.74 % -> 0.52 / 0.77 /
     # 2.47 %, mean teacher reliability 0.934 / 0.941 / 0.876 -> 0.958 / 0.967 / 0.902, goal
     # 0.487 / 0.508 / 0.648 -> 0.494 / 0.508 / 0.649 m.
     w_safe: float = 5.0
