@@ -185,7 +185,8 @@ MATERIAL_COLOURS = {
 def draw_scene_top(ax, scene) -> None:
     """The scene's room and boxes from above on a matplotlib axis. Glossy floor first, panes
     last, so nothing hides a pane of glass; a box that spans most of the room (a floor or a
-    ceiling modelled as a box) is outlined only, so it does not sheet over the rest."""
+    ceiling modelled as a box) or hangs above flight height (a roof, a lintel) is outlined only,
+    so it does not sheet over what stands under it."""
     from matplotlib.patches import Polygon
 
     (x0, y0, _), (x1, y1, _) = scene.bounds
@@ -208,7 +209,9 @@ def draw_scene_top(ax, scene) -> None:
             ax.add_patch(Polygon(corners, closed=True, fill=False, ec=colour, lw=1.5, hatch="xx"))
         elif material in ("glass", "mirror"):  # thin panes: a thick stroke so they show
             ax.add_patch(Polygon(corners, closed=True, fc=colour, ec=colour, lw=4))
-        elif box.size[0] * box.size[1] > 0.5 * room_area:
+        elif box.size[0] * box.size[1] > 0.5 * room_area or box.center[2] - box.size[2] / 2 > 2.2:
+            # A floor or a ceiling modelled as a box, or a roof or a lintel above flight height:
+            # outlined, so it does not hide what stands under it.
             ax.add_patch(Polygon(corners, closed=True, fill=False, ec=colour, lw=1, ls="--"))
         else:
             alpha = 0.45 if material == "glossy" else 0.9
