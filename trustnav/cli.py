@@ -84,8 +84,8 @@ def _bus(connect: list[str] | None, mode: str | None, instance: str):
     if connect:
         overrides["connect"] = connect
     try:
-        return BusSettings(**overrides)
-    except (ValueError, SettingsError) as error:
+        return BusSettings.from_flags(**overrides)
+    except SettingsError as error:
         raise _fail(str(error)) from None
 
 
@@ -113,11 +113,14 @@ def schemas_export(
     from trustnav_schemas.codec import json_schema
     from trustnav_schemas.messages import MESSAGE_TYPES
 
-    directory.mkdir(parents=True, exist_ok=True)
-    for name, cls in MESSAGE_TYPES.items():
-        path = directory / f"{name}.schema.json"
-        path.write_text(json.dumps(json_schema(cls), indent=2) + "\n")
-        typer.echo(f"{path}  (v{cls.schema_version})")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        for name, cls in MESSAGE_TYPES.items():
+            path = directory / f"{name}.schema.json"
+            path.write_text(json.dumps(json_schema(cls), indent=2) + "\n")
+            typer.echo(f"{path}  (v{cls.schema_version})")
+    except OSError as error:
+        raise _fail(f"cannot write schemas to {directory}: {error.strerror or error}") from None
 
 
 # ------------------------------------------------------------------------------------------
@@ -173,11 +176,17 @@ def up(
     import os
 
     from trustnav.supervisor import ServiceEntry, Supervisor, UpConfig
+    from trustnav_bus import SettingsError
 
     try:
         up_config = UpConfig.from_file(config) if config else UpConfig()
-    except Exception as error:
-        raise _fail(f"{config}: {error}") from None
+    except SettingsError as error:
+        raise _fail(str(error)) from None
+    if log_dir is not None:
+        try:
+            log_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise _fail(f"--log-dir {log_dir}: {error.strerror or error}") from None
     installed = plugins.service_names()
     if service:
         unknown = [s for s in service if s not in installed]
@@ -272,6 +281,7 @@ def demo(
     off, fly to the goal by receding-horizon replanning, land; write flight.mcap, summary.json and
     report.png into the run folder."""
     from trustnav.demo.run import DemoConfig, DemoError, run_demo
+    from trustnav_sim.scene import SceneError
 
     kills = []
     for item in kill or []:
@@ -294,6 +304,8 @@ def demo(
     )
     try:
         summaries = run_demo(config, progress=lambda text: typer.secho(text, err=True, fg="cyan"))
+    except SceneError as error:  # --scene: a bad input, before anything started
+        raise _fail(str(error)) from None
     except DemoError as error:
         raise _fail(str(error), code=1) from None
     for s in summaries:

@@ -17,9 +17,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from trustnav_bus.settings import DEFAULT_ROUTER, read_config_file
+from trustnav_bus.settings import (
+    DEFAULT_ROUTER,
+    SettingsError,
+    read_config_file,
+    validation_problems,
+)
 
 log = logging.getLogger(__name__)
 
@@ -86,7 +91,11 @@ class UpConfig(BaseModel):
 
     @classmethod
     def from_file(cls, path: Path) -> "UpConfig":
-        return cls.model_validate(read_config_file(path))
+        """The config in a TOML or JSON file; SettingsError names the file and the fields."""
+        try:
+            return cls.model_validate(read_config_file(path))
+        except ValidationError as error:
+            raise SettingsError(f"config file {path}: {validation_problems(error)}") from None
 
 
 @dataclass

@@ -204,6 +204,8 @@ def flights(
         if resume or only or report_only:
             raise _fail("--resume, --only and --report need --out: the run folder to go on with")
         out = Path("runs") / f"flights-{suite}-{time.strftime('%Y%m%d-%H%M%S')}"
+    if out.exists() and not out.is_dir():
+        raise _fail(f"--out {out}: not a directory")
     config = RunConfig(
         out=out,
         suite="scene-files" if scene_files else suite,

@@ -100,6 +100,7 @@ def planner(
     from trustnav_eval.planner_eval import EvaluationError, run_evaluation, write_report
     from trustnav_schemas.dataset import DatasetError
 
+    failure = None
     with _progress_bar("eval planner") as advance:
         try:
             result = run_evaluation(
@@ -115,8 +116,10 @@ def planner(
                 progress=advance,
             )
         except (EvaluationError, DatasetError, FileNotFoundError) as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(2) from None
+            failure = exc
+    if failure is not None:  # after the bar's last frame, so the error is the last line
+        typer.echo(f"error: {failure}", err=True)
+        raise typer.Exit(2)
     if out is not None:
         for path in write_report(result, out):
             logger.info("wrote %s", path)
@@ -158,8 +161,11 @@ def mapping(
     setup_logging()
     try:
         result = run_evaluation(data, split, reliability_ckpt, max_frames)
-    except (ValueError, RuntimeError) as error:  # DatasetError and SceneError are ValueErrors
-        typer.echo(f"eval mapping: {error}", err=True)
+    except ValueError as error:  # DatasetError, SceneError and CheckpointError are ValueErrors
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(2) from None
+    except RuntimeError as error:
+        typer.echo(f"error: {error}", err=True)
         raise typer.Exit(1) from None
     if as_json:
         typer.echo(json.dumps(result))

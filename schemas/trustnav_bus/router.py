@@ -12,7 +12,7 @@ from pathlib import Path
 
 import zenoh
 
-from trustnav_bus.settings import DEFAULT_ROUTER, SettingsError
+from trustnav_bus.settings import DEFAULT_ROUTER, SettingsError, zenoh_error_text
 
 log = logging.getLogger(__name__)
 
@@ -22,11 +22,19 @@ def router_config(listen: list[str], config_file: Path | None = None) -> "zenoh.
     if config_file is not None:
         if not Path(config_file).is_file():
             raise SettingsError(f"zenoh config file {config_file} does not exist")
-        config = zenoh.Config.from_file(str(config_file))
+        try:
+            config = zenoh.Config.from_file(str(config_file))
+        except zenoh.ZError as error:
+            raise SettingsError(
+                f"zenoh config file {config_file}: {zenoh_error_text(error)}"
+            ) from None
     else:
         config = zenoh.Config()
     config.insert_json5("mode", json.dumps("router"))
-    config.insert_json5("listen/endpoints", json.dumps(listen))
+    try:
+        config.insert_json5("listen/endpoints", json.dumps(listen))
+    except zenoh.ZError as error:
+        raise SettingsError(f"--listen {', '.join(listen)}: {zenoh_error_text(error)}") from None
     config.insert_json5("scouting/multicast/enabled", "false")
     return config
 

@@ -21,11 +21,27 @@ from trustnav_schemas.keys import check_name
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
+#: zenoh's locator form, <protocol>/<address>[?<metadata>][#<config>]
+_ENDPOINT = re.compile(r"[A-Za-z][A-Za-z0-9+.-]*/[^?#\s]+(\?[^#]*)?(#.*)?")
+
 _config_file_data: ContextVar[dict[str, Any] | None] = ContextVar("_config_file_data", default=None)
 
 
 class SettingsError(ValueError):
     """A settings file or value that cannot be used; the message names it."""
+
+
+def zenoh_error_text(error: Exception) -> str:
+    """A zenoh error as one line: its message and position, without the Rust source locations."""
+    text = re.sub(r" at \S+\.rs:\d+\.?", "", str(error))
+    inner = re.search(r'msg: "(.*?)"(?:, location|\s*\})', text)
+    if inner:
+        return inner.group(1)
+    position = re.search(r"-->\s*(\d+:\d+)", text)
+    message = [line.strip()[2:] for line in text.splitlines() if line.strip().startswith("= ")]
+    if message:
+        return message[0] + (f" (at line:column {position.group(1)})" if position else "")
+    return " ".join(line.strip() for line in text.splitlines() if line.strip())
 
 
 def _default_instance() -> str:
@@ -84,10 +100,29 @@ class BusSettings(BaseSettings):
             raise ValueError(f"duplicate namespaces in {value}")
         return value
 
+    @field_validator("connect", "listen")
+    @classmethod
+    def _check_endpoints(cls, value: list[str]) -> list[str]:
+        bad = [e for e in value if not _ENDPOINT.fullmatch(e)]
+        if bad:
+            raise ValueError(
+                f"endpoint(s) {bad} not of the form <protocol>/<address>, e.g. {DEFAULT_ROUTER}"
+            )
+        return value
+
     @field_validator("instance")
     @classmethod
     def _check_instance(cls, value: str) -> str:
         return check_name("instance", value)
+
+    @classmethod
+    def from_flags(cls, **overrides: Any) -> Self:
+        """Settings from the environment and ``overrides`` (a command's flags); SettingsError
+        names each field that is wrong, on one line."""
+        try:
+            return cls(**overrides)
+        except ValidationError as error:
+            raise SettingsError(f"invalid bus settings: {validation_problems(error)}") from None
 
     def zenoh(self):  # -> zenoh.Config, imported lazily so settings work without a session
         """The zenoh Config these settings describe."""
@@ -99,14 +134,21 @@ class BusSettings(BaseSettings):
             try:
                 config = zenoh.Config.from_file(str(self.zenoh_config))
             except Exception as error:
-                raise SettingsError(f"zenoh config file {self.zenoh_config}: {error}") from None
+                raise SettingsError(
+                    f"zenoh config file {self.zenoh_config}: {zenoh_error_text(error)}"
+                ) from None
         else:
             config = zenoh.Config()
-        config.insert_json5("mode", json.dumps(self.mode))
-        config.insert_json5("connect/endpoints", json.dumps(self.connect))
-        config.insert_json5("listen/endpoints", json.dumps(self.listen))
-        config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
-        config.insert_json5("transport/shared_memory/enabled", json.dumps(self.shared_memory))
+        try:
+            config.insert_json5("mode", json.dumps(self.mode))
+            config.insert_json5("connect/endpoints", json.dumps(self.connect))
+            config.insert_json5("listen/endpoints", json.dumps(self.listen))
+            config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+            config.insert_json5("transport/shared_memory/enabled", json.dumps(self.shared_memory))
+        except zenoh.ZError as error:
+            raise SettingsError(
+                f"zenoh refuses these bus settings: {zenoh_error_text(error)}"
+            ) from None
         return config
 
 
@@ -160,12 +202,21 @@ class ServiceSettings(BaseSettings):
             return cls(**overrides)
         except ValidationError as error:
             where = f" (config file {config_file})" if config_file else ""
-            problems = "; ".join(
-                f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in error.errors()[:5]
-            )
-            raise SettingsError(f"invalid {cls.__name__}{where}: {problems}") from None
+            raise SettingsError(
+                f"invalid {cls.__name__}{where}: {validation_problems(error)}"
+            ) from None
         finally:
             _config_file_data.reset(token)
+
+
+def validation_problems(error: ValidationError, limit: int = 5) -> str:
+    """A pydantic ValidationError on one line: ``field.path: message`` for the first ``limit``."""
+    problems = [
+        f"{'.'.join(str(p) for p in e['loc']) or 'value'}: {e['msg'].removeprefix('Value error, ')}"
+        for e in error.errors()[:limit]
+    ]
+    more = error.error_count() - limit
+    return "; ".join(problems) + (f"; and {more} more" if more > 0 else "")
 
 
 def read_config_file(path: Path) -> dict[str, Any]:
@@ -173,7 +224,10 @@ def read_config_file(path: Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise SettingsError(f"config file {path} does not exist")
-    text = path.read_text()
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as error:
+        raise SettingsError(f"config file {path} cannot be read as text: {error}") from None
     try:
         if path.suffix == ".toml":
             data = tomllib.loads(text)

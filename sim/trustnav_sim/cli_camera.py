@@ -7,6 +7,11 @@ from typing import Annotated
 import typer
 
 
+def _fail(message: str) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(2)
+
+
 def camera_service(
     scene: Annotated[
         Path | None, typer.Option("--scene", help="scene JSON (default: generated from --seed)")
@@ -36,7 +41,7 @@ def camera_service(
     from trustnav_bus import Node, ServiceSettings, SettingsError
     from trustnav_schemas import keys
     from trustnav_sim.camera import CameraModel
-    from trustnav_sim.scene import generate_scene, load_scene
+    from trustnav_sim.scene import SceneError, generate_scene, load_scene
     from trustnav_sim.sim_camera import CameraMount, SimCamera
 
     class SimCameraSettings(ServiceSettings):
@@ -71,8 +76,10 @@ def camera_service(
             )
             for ns in settings.bus.namespaces
         }
-    except (SettingsError, ValueError, OSError) as error:
-        raise typer.BadParameter(str(error)) from None
+    except (SettingsError, SceneError) as error:
+        raise _fail(str(error)) from None
+    except (ValueError, OSError) as error:
+        raise _fail(f"cannot start the simulated camera: {error}") from None
     period = 1.0 / settings.rate_hz
     with Node("sim_camera", settings.bus) as node:
         node.stats.note("scene", world.name)

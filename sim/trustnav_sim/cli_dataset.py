@@ -107,9 +107,7 @@ def generate(
     try:
         shares = tuple(float(v) for v in split.split(","))
     except ValueError:
-        raise typer.BadParameter(
-            f"--split {split!r}: expected three numbers, e.g. 0.8,0.1,0.1"
-        ) from None
+        raise _fail(f"--split {split!r}: expected three numbers, e.g. 0.8,0.1,0.1") from None
     try:
         config = DatasetConfig(
             split=shares,
@@ -123,7 +121,7 @@ def generate(
             scene=SceneConfig(glass_room_p=glass_rooms),
         )
     except ValueError as error:
-        raise typer.BadParameter(str(error)) from None
+        raise _fail(_one_line(error)) from None
     console = Console(stderr=True)
     progress = Progress(
         TextColumn("[bold]{task.description}"),
@@ -134,6 +132,7 @@ def generate(
         TimeRemainingColumn(),
         console=console,
     )
+    failure = None
     with progress:
         task = progress.add_task("generating", total=scenes * samples_per_scene)
 
@@ -153,9 +152,11 @@ def generate(
                 out, config, workers=workers, scene_files=scene_files, on_shard=on_shard
             )
         except DatasetError as error:
-            # One line, never wrapped at the terminal's width; the message is not markup.
-            console.print(f"[red]error:[/red] {escape(str(error))}", soft_wrap=True)
-            raise typer.Exit(2) from None
+            failure = error
+    if failure is not None:  # after the bar's last frame, so the error is the last line
+        # One line, never wrapped at the terminal's width; the message is not markup.
+        console.print(f"[red]error:[/red] {escape(str(failure))}", soft_wrap=True)
+        raise typer.Exit(2)
     counts = manifest["counts"]
     _report_counts(out, counts, as_json, f"; dropped {counts['dropped']}")
 
@@ -184,8 +185,7 @@ def merge(
     try:
         manifest = merge_datasets(out, list(sources))
     except DatasetError as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(2) from None
+        raise _fail(str(error)) from None
     _report_counts(out, manifest["counts"], as_json, f" from {len(sources)} datasets")
 
 
@@ -210,8 +210,7 @@ def info(
     try:
         dataset = open_dataset(directory, split, verify="fast" if fast else "full")
     except DatasetError as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(2) from None
+        raise _fail(str(error)) from None
     report = {
         "samples": len(dataset),
         "scenes": len(dataset.scene_ids()),
@@ -257,8 +256,9 @@ def preview(
         dataset = open_dataset(directory, split)
         path = contact_sheet(dataset, out, samples)
     except DatasetError as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(2) from None
+        raise _fail(str(error)) from None
+    except OSError as error:
+        raise _fail(f"cannot write {out}: {error.strerror or error}") from None
     for skipped in dataset.skipped:
         typer.echo(f"corrupted shard skipped: {skipped.file}: {skipped.reason}", err=True)
     typer.echo(f"wrote {path}", err=True)
@@ -332,6 +332,22 @@ def _report_counts(out: Path, counts: dict, as_json: bool, tail: str) -> None:
     typer.echo(
         f"{out}: {counts['samples']} samples in {counts['scenes']} scenes ({split_text}){tail}"
     )
+
+
+def _fail(message: str) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(2)
+
+
+def _one_line(error: ValueError) -> str:
+    """A ValueError's text on one line (pydantic's ValidationError spans several)."""
+    from pydantic import ValidationError
+
+    from trustnav_bus.settings import validation_problems
+
+    if isinstance(error, ValidationError):
+        return validation_problems(error)
+    return " ".join(str(error).split())
 
 
 def _configure_logging() -> None:

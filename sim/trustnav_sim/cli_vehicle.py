@@ -28,13 +28,18 @@ MavlinkOption = Annotated[
 ]
 
 
+def _fail(message: str) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(2)
+
+
 def _parse_start(text: str) -> tuple[float, float, float]:
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
         values = ()
     if len(values) != 3:
-        raise typer.BadParameter(f"--start must be X,Y,Z in metres (world ENU), got {text!r}")
+        raise _fail(f"--start must be X,Y,Z in metres (world ENU), got {text!r}")
     return values
 
 
@@ -67,7 +72,7 @@ def vehicle(
         )
         sim = MavlinkVehicle(mavlink, config)
     except (ValueError, OSError) as error:
-        raise typer.BadParameter(str(error)) from None
+        raise _fail(f"--mavlink {mavlink}: {error}") from None
     logger.info("simulated Copter (sysid %d) on %s", system_id, mavlink)
     try:
         sim.run(duration)
@@ -121,8 +126,10 @@ def vehicle_service(
             settings.mavlink,
             SimVehicleConfig(start_position=settings.start, start_yaw_rad=settings.yaw),
         )
-    except (SettingsError, ValueError, OSError) as error:
-        raise typer.BadParameter(str(error)) from None
+    except SettingsError as error:
+        raise _fail(str(error)) from None
+    except (ValueError, OSError) as error:
+        raise _fail(f"mavlink {settings.mavlink}: {error}") from None
     with Node("sim_vehicle", settings.bus) as node:
         thread = threading.Thread(target=sim.run, name="sim-vehicle", daemon=True)
         thread.start()

@@ -47,7 +47,9 @@ def scene_command(
     height: float | None = typer.Option(None, help="Warehouse height [m] (fixed)."),
 ) -> None:
     """Write a procedurally generated warehouse scene as JSON."""
-    from trustnav_sim.scene import SceneConfig, SceneError, generate_scene, save_scene
+    from pydantic import ValidationError
+
+    from trustnav_sim.scene import SceneConfig, SceneError, _describe, generate_scene, save_scene
 
     knobs: dict = {}
     if clutter is not None:
@@ -66,14 +68,19 @@ def scene_command(
             knobs[name] = (value, value)
     try:
         config = SceneConfig(**knobs)
+    except ValidationError as error:
+        _fail(f"bad scene knobs: {_describe(error)}")
     except ValueError as error:
         _fail(f"bad scene knobs: {error}")
     try:
         scene = generate_scene(seed, config)
     except SceneError as error:
         _fail(str(error))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    save_scene(scene, out)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        save_scene(scene, out)
+    except OSError as error:
+        _fail(f"cannot write {out}: {error.strerror or error}")
     typer.echo(f"wrote {out} ({len(scene.boxes)} boxes, {len(scene.lights)} lights)", err=True)
 
 

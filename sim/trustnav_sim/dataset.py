@@ -210,6 +210,8 @@ def scene_sources(config: DatasetConfig, scene_files: Path | None = None) -> lis
             SceneSource(i, f"gen-{config.seed}-{i:06d}", scene_seed(config.seed, i))
             for i in indices
         ]
+    if not Path(scene_files).is_dir():
+        raise DatasetError(f"{scene_files}: not a directory of scene files")
     files = sorted(Path(scene_files).glob("*.json"))
     if not files:
         raise DatasetError(f"{scene_files}: no scene files (*.json) found")
@@ -561,9 +563,14 @@ def generate_dataset(
     reserved = reserved_seed_error(config, scene_files)
     if reserved is not None:
         raise DatasetError(reserved)
-    directory.mkdir(parents=True, exist_ok=True)
+    sources = scene_sources(config, scene_files)  # bad scene files fail before DIR is made
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise DatasetError(
+            f"{directory}: cannot make the dataset directory: {error.strerror}"
+        ) from None
     _check_existing_manifest(directory, config)
-    sources = scene_sources(config, scene_files)
     todo = []
     for source in sources:
         record = finished_record(directory, source, config)

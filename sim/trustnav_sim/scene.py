@@ -121,6 +121,10 @@ def load_scene(path: str | Path) -> Scene:
         text = path.read_text()
     except OSError as error:
         raise SceneError(f"{path}: cannot read scene file: {error.strerror}") from None
+    except UnicodeDecodeError as error:
+        raise SceneError(
+            f"{path}: not a JSON text file ({error.reason} at byte {error.start})"
+        ) from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as error:

@@ -105,7 +105,7 @@ def test_eval_cli_on_a_dataset_directory(tmp_path):
     assert out["n_frames"] == 3 and out["reliability_input"] == "teacher"
     assert out["glass_detection"]["with_reliability"] > out["glass_detection"]["depth_only"]
     empty = CliRunner().invoke(app, ["mapping", "--data", str(tmp_path / "data"), "--split", "val"])
-    assert empty.exit_code == 1 and "holds no samples" in empty.output
+    assert empty.exit_code == 2 and "holds no samples" in empty.output
 
 
 @pytest.mark.slow  # imports torch and transformers: ~20 s on a shared CPU

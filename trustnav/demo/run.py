@@ -338,7 +338,12 @@ def run_demo(config: DemoConfig, progress=print) -> list[dict]:
                 f"{label} {point} is only {clearance:.2f} m from the scene's geometry (need 0.4 m)"
             )
     run_dir = config.out_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise DemoError(
+            f"cannot make the run folder {run_dir}: {error.strerror or error}"
+        ) from None
     check_free_space(run_dir, config.min_free_gb)
     scene_path = run_dir / "scene.json"
     save_scene(scene, scene_path)

@@ -1,6 +1,7 @@
 """`trustnav record`, `replay` and `dashboard` commands, and the recorder as a service."""
 
 import json
+import os
 import time
 from pathlib import Path
 from typing import Annotated
@@ -38,12 +39,24 @@ MaxSizeOption = Annotated[
 
 
 def _settings(connect: list[str] | None, service: str):
-    from trustnav_bus import BusSettings
+    from trustnav_bus import BusSettings, SettingsError
 
     overrides = {"instance": f"{service}-{int(time.time() * 1000) % 1_000_000}"}
     if connect:
         overrides["connect"] = connect
-    return BusSettings(**overrides)
+    try:
+        return BusSettings.from_flags(**overrides)
+    except SettingsError as error:
+        raise _fail(str(error)) from None
+
+
+def _check_writable(output: Path) -> None:
+    """Refuse an output file whose folder is missing or read-only, before joining the bus."""
+    folder = output.parent
+    if not folder.is_dir():
+        raise _fail(f"cannot write {output}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise _fail(f"cannot write {output}: folder {folder} is not writable")
 
 
 def _fail(message: str) -> typer.Exit:
@@ -82,6 +95,7 @@ def record(
         )
     if output.exists():
         raise _fail(f"{output} exists; choose a new file")
+    _check_writable(output)
     from trustnav.recording.bus import DEFAULT_PATTERNS
     from trustnav.recording.bus import record as run
 
@@ -168,6 +182,8 @@ def record_recover(
         recording = recover(path, target)
     except McapError as error:
         raise _fail(str(error)) from None
+    except OSError as error:
+        raise _fail(f"{error.filename or target}: {error.strerror or error}") from None
     state = f"cut off ({recording.error})" if recording.truncated else "complete"
     typer.echo(f"{path} was {state}: wrote {len(recording.messages)} messages to {target}")
 
@@ -222,7 +238,11 @@ def recorder_service(
     """Record the whole bus to an MCAP file (the recorder that `up` and `demo` run)."""
     from trustnav.recording.bus import record as run
 
-    output.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        output.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise _fail(f"cannot make {output.parent}: {error.strerror or error}") from None
+    _check_writable(output)
     if output.exists():
         output = output.with_name(f"{output.stem}-{time.strftime('%Y%m%d-%H%M%S')}{output.suffix}")
     run(

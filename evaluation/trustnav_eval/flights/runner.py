@@ -165,6 +165,8 @@ def _pool(workers: int, initializer=None, initargs=()) -> ProcessPoolExecutor:
 def prepare(config: RunConfig, resume: bool) -> None:
     """Check the run folder: a new run needs an empty one, --resume the same run's."""
     out = config.out
+    if out.exists() and not out.is_dir():
+        raise RunError(f"--out {out}: not a directory")
     run_file = out / RUN_FILE
     if run_file.is_file():
         recorded = json.loads(run_file.read_text())

@@ -14,6 +14,12 @@ import typer
 log = logging.getLogger(__name__)
 
 
+def _fail(message: str) -> typer.Exit:
+    """Print ``error: message`` as one line on stderr; the Exit (status 2) to raise."""
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(2)
+
+
 def realsense_service(
     serial: Annotated[
         str | None, typer.Option("--serial", help="device serial number (default: first found)")
@@ -60,11 +66,9 @@ def realsense_service(
             bus={"namespaces": [namespace] if namespace else None},
         )
     except SettingsError as error:
-        raise typer.BadParameter(str(error)) from None
+        raise _fail(str(error)) from None
     if len(settings.bus.namespaces) != 1:
-        raise typer.BadParameter(
-            f"a camera belongs to one vehicle; got namespaces {settings.bus.namespaces}"
-        )
+        raise _fail(f"a camera belongs to one vehicle; got namespaces {settings.bus.namespaces}")
     ns = settings.bus.namespaces[0]
     try:
         camera = RealSenseCamera(

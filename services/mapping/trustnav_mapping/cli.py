@@ -16,6 +16,12 @@ import typer
 log = logging.getLogger(__name__)
 
 
+def _fail(message: str) -> typer.Exit:
+    """Print ``error: message`` as one line on stderr; the Exit (status 2) to raise."""
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(2)
+
+
 def service(
     config: Annotated[
         Path | None,
@@ -41,7 +47,7 @@ def service(
     try:
         settings = MappingSettings.load(config, bus={"namespaces": namespace or None})
     except SettingsError as error:
-        raise typer.BadParameter(str(error)) from None
+        raise _fail(str(error)) from None
     run(settings)
 
 

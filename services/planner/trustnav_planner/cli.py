@@ -16,13 +16,19 @@ import typer
 logger = logging.getLogger(__name__)
 
 
+def _fail(message: str) -> typer.Exit:
+    """Print ``error: message`` as one line on stderr; the Exit (status 2) to raise."""
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(2)
+
+
 def _read_json_object(path: Path, what: str) -> dict[str, Any]:
     try:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise typer.BadParameter(f"{what} {path}: cannot read JSON ({exc})") from None
+        raise _fail(f"{what} {path}: cannot read JSON ({exc})") from None
     if not isinstance(data, dict):
-        raise typer.BadParameter(f"{what} {path}: expected a JSON object")
+        raise _fail(f"{what} {path}: expected a JSON object")
     return data
 
 
@@ -88,9 +94,8 @@ def train(
 
     setup_logging(verbose)
     if no_reliability and visual_only:
-        raise typer.BadParameter(
-            "--no-reliability and --visual-only are different variants; pick one"
-        )
+        raise _fail("--no-reliability and --visual-only are different variants; pick one")
+    fields = _read_json_object(config, "config") if config is not None else {}  # before torch
     import torch
 
     from trustnav_planner.train import TrainConfig
@@ -99,7 +104,6 @@ def train(
 
     torch.set_num_threads(threads)
     torch.set_flush_denormal(True)
-    fields = _read_json_object(config, "config") if config is not None else {}
     fields.update(representation=representation)
     fields["variant"] = (
         "visual-only" if visual_only else "no-reliability" if no_reliability else "full"
@@ -109,10 +113,14 @@ def train(
             fields[name] = value
     try:
         train_config = TrainConfig.from_dict(fields)
+    except ValueError as exc:
+        raise _fail(
+            f"{exc}" + (f" (in --config {config} or the flags)" if config else "")
+        ) from None
+    try:
         result = run_train(train_config, data, out, features_dir=features, resume=resume)
     except (DatasetError, FileNotFoundError, ValueError) as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
+        raise _fail(str(exc)) from None
     typer.echo(
         json.dumps(
             {
@@ -178,27 +186,31 @@ def bench(
 
     setup_logging()
     from trustnav_planner.bench import SimulatorMissing, run_bench, simulator_truth
+    from trustnav_planner.checkpoint import CheckpointError
     from trustnav_planner.sampler import BACKENDS
 
     if backend not in BACKENDS:
-        raise typer.BadParameter(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        raise _fail(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if quality_data is not None:
         if checkpoint is None:
-            raise typer.BadParameter("--quality-data needs a trained --checkpoint")
+            raise _fail("--quality-data needs a trained --checkpoint")
         try:
             simulator_truth()  # before the latency runs, not after them
         except SimulatorMissing as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(2) from None
-    result = run_bench(
-        checkpoint,
-        k=k,
-        steps=steps,
-        fast_steps=fast_steps,
-        repeats=repeats,
-        threads=threads,
-        backend=backend,
-    )
+            raise _fail(str(exc)) from None
+        _check_quality_data(quality_data, features)
+    try:
+        result = run_bench(
+            checkpoint,
+            k=k,
+            steps=steps,
+            fast_steps=fast_steps,
+            repeats=repeats,
+            threads=threads,
+            backend=backend,
+        )
+    except CheckpointError as exc:  # loaded first, before any timing
+        raise _fail(str(exc)) from None
     logger.info(
         "denoiser parameters: %d, threads: %d, backend: %s, CPU time per default plan: p50 %.1f ms",
         result.parameters,
@@ -240,6 +252,21 @@ def bench(
     typer.echo(f"peak RSS {report['peak_rss_mb']:.0f} MB")
 
 
+def _check_quality_data(data: Path, features: Path | None) -> None:
+    """--quality-data's dataset and test features, checked before any latency run."""
+    from trustnav_schemas.dataset import DatasetError, open_dataset
+
+    try:
+        open_dataset(data, "test", verify="fast")
+    except DatasetError as exc:
+        raise _fail(f"--quality-data: {exc}") from None
+    tokens = (features if features is not None else data / "features") / "test.npz"
+    if not tokens.is_file():
+        raise _fail(
+            f"--quality-data: no features at {tokens} (`trustnav reliability features` writes them)"
+        )
+
+
 def service(
     config: Annotated[
         Path | None,
@@ -261,6 +288,7 @@ def service(
     """Plan towards planner/goal from vehicle/state, mapping/esdf and reliability/map: publishes
     planner/trajectory at the replan rate and on each new goal, and answers planner/plan."""
     from trustnav_bus import SettingsError, setup_logging
+    from trustnav_planner.checkpoint import CheckpointError
     from trustnav_planner.service import PlannerSettings, run
 
     setup_logging(verbose)
@@ -269,8 +297,11 @@ def service(
             config, checkpoint=checkpoint, bus={"namespaces": namespace or None}
         )
     except SettingsError as error:
-        raise typer.BadParameter(str(error)) from None
-    run(settings)
+        raise _fail(str(error)) from None
+    try:
+        run(settings)
+    except CheckpointError as error:
+        raise _fail(str(error)) from None
 
 
 def main() -> None:

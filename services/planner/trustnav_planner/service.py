@@ -16,7 +16,7 @@ from pydantic import Field, field_validator
 from pydantic_settings import SettingsConfigDict
 
 from trustnav_bus import Node, ServiceSettings
-from trustnav_planner.checkpoint import CheckpointError, load_checkpoint
+from trustnav_planner.checkpoint import load_checkpoint
 from trustnav_planner.plan import Planner, PlannerConfig, PlanningError
 from trustnav_schemas import keys
 from trustnav_schemas.messages import PlanRequest, Trajectory
@@ -149,12 +149,9 @@ class NamespaceLoop:
 
 
 def run(settings: PlannerSettings) -> None:
-    """Serve until SIGINT/SIGTERM."""
-    try:
-        checkpoint = load_checkpoint(settings.checkpoint)
-    except CheckpointError as error:
-        logger.error("%s", error)
-        raise SystemExit(2) from None
+    """Serve until SIGINT/SIGTERM; CheckpointError (before joining the bus) when the checkpoint
+    cannot be loaded."""
+    checkpoint = load_checkpoint(settings.checkpoint)
     planner = Planner(checkpoint, settings.planner, planner_id=f"{SERVICE}-{settings.bus.instance}")
     lock = threading.Lock()
     with Node(SERVICE, settings.bus) as node:

@@ -16,13 +16,19 @@ import typer
 logger = logging.getLogger(__name__)
 
 
+def _fail(message: str) -> typer.Exit:
+    """Print ``error: message`` as one line on stderr; the Exit (status 2) to raise."""
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(2)
+
+
 def _read_json_object(path: Path, what: str) -> dict[str, Any]:
     try:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise typer.BadParameter(f"{what} {path}: cannot read JSON ({exc})") from None
+        raise _fail(f"{what} {path}: cannot read JSON ({exc})") from None
     if not isinstance(data, dict):
-        raise typer.BadParameter(f"{what} {path}: expected a JSON object")
+        raise _fail(f"{what} {path}: expected a JSON object")
     return data
 
 
@@ -78,16 +84,16 @@ def train(
     from trustnav_bus import setup_logging
 
     setup_logging()
+    # A bad --student-config is answered before torch is imported.
+    fields = _read_json_object(student_config, "--student-config") if student_config else None
     from trustnav_reliability.checkpoint import read_card
     from trustnav_reliability.config import StudentConfig
     from trustnav_reliability.data import AugmentConfig
     from trustnav_reliability.train import TrainConfig, fit, open_data
 
     try:
-        if student_config:
-            student = StudentConfig.from_dict(
-                _read_json_object(student_config, "--student-config"), str(student_config)
-            )
+        if fields is not None:
+            student = StudentConfig.from_dict(fields, str(student_config))
         elif init:
             # The card's config only: fit() loads and checks the weights.
             student = StudentConfig.from_dict(read_card(init)["config"], str(init))
@@ -112,8 +118,7 @@ def train(
         )
         card = fit(cfg, open_data(data))
     except (ValueError, FileNotFoundError) as exc:
-        logger.error("%s", exc)
-        raise typer.Exit(code=2) from None
+        raise _fail(str(exc)) from None
     if card:
         typer.echo(f"wrote {out} ({card['model_id']}, {card['training']['steps']} steps)", err=True)
 
@@ -148,8 +153,7 @@ def evaluate(
     try:
         result = run_evaluate(data, ckpt, split, out, backend, max_samples=max_samples)  # type: ignore[arg-type]
     except (ValueError, FileNotFoundError) as exc:
-        logger.error("%s", exc)
-        raise typer.Exit(code=2) from None
+        raise _fail(str(exc)) from None
     if json_out:
         typer.echo(json.dumps(result))
     else:
@@ -185,13 +189,20 @@ def bench(
 
     setup_logging()
     from trustnav_reliability.bench import compare_variants, run_bench
+    from trustnav_reliability.checkpoint import CARD_FILE, CheckpointError
 
     if backend not in ("onnx", "eager"):
-        raise typer.BadParameter(f"--backend must be onnx or eager, got {backend!r}")
-    if compare:
-        variants = compare_variants(ckpt, repeats, 3, threads)
-        typer.echo(f"student variants at 240x320 [ms]: {json.dumps(variants)}", err=True)
-    result = run_bench(ckpt, backend, repeats, 3, teacher_repeats, threads)  # type: ignore[arg-type]
+        raise _fail(f"--backend must be onnx or eager, got {backend!r}")
+    if ckpt is not None and not (ckpt / CARD_FILE).is_file():
+        # Only a missing shipped checkpoint falls back to timing a random student.
+        raise _fail(f"--ckpt {ckpt}: no {CARD_FILE} (not a reliability checkpoint directory?)")
+    try:
+        if compare:
+            variants = compare_variants(ckpt, repeats, 3, threads)
+            typer.echo(f"student variants at 240x320 [ms]: {json.dumps(variants)}", err=True)
+        result = run_bench(ckpt, backend, repeats, 3, teacher_repeats, threads)  # type: ignore[arg-type]
+    except CheckpointError as exc:
+        raise _fail(str(exc)) from None
     if json_out:
         typer.echo(json.dumps(result))
     else:
@@ -231,12 +242,11 @@ def service(
             config, checkpoint=checkpoint, bus={"namespaces": namespace or None}
         )
     except SettingsError as error:
-        raise typer.BadParameter(str(error)) from None
+        raise _fail(str(error)) from None
     try:
         run(settings)
     except CheckpointError as error:
-        logger.error("%s", error)
-        raise typer.Exit(code=2) from None
+        raise _fail(str(error)) from None
 
 
 def features(
@@ -262,17 +272,25 @@ def features(
     setup_logging()
     from rich.progress import Progress
 
+    from trustnav_reliability.checkpoint import CheckpointError
     from trustnav_reliability.features import export_features
+    from trustnav_schemas.dataset import DatasetError
 
+    failure = None
     with Progress(transient=True) as bar:
         task = bar.add_task("features", total=None)
 
         def advance(split: str, done: int, total: int) -> None:
             bar.update(task, description=f"features {split}", completed=done, total=total)
 
-        summary = export_features(
-            data, out or data / "features", ckpt, progress=advance, threads=threads
-        )
+        try:
+            summary = export_features(
+                data, out or data / "features", ckpt, progress=advance, threads=threads
+            )
+        except (DatasetError, CheckpointError) as exc:
+            failure = exc
+    if failure is not None:  # after the (transient) bar is gone
+        raise _fail(str(failure))
     typer.echo(json.dumps(summary))
 
 

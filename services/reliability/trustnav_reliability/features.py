@@ -27,11 +27,11 @@ def export_features(
     threads: int | None = None,
 ) -> dict:
     """Write one features file per split; returns {split: n_samples, 'model_id', 'grid'}."""
+    datasets = {split: open_dataset(data_dir, split, verify="fast") for split in splits}
     predictor = ReliabilityPredictor.load(checkpoint, threads=threads)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir.mkdir(parents=True, exist_ok=True)  # after the inputs are known to be good
     summary: dict = {"model_id": predictor.model_id, "grid": list(predictor.token_grid)}
-    for split in splits:
-        dataset = open_dataset(data_dir, split, verify="fast")
+    for split, dataset in datasets.items():
         if len(dataset) == 0:
             continue
         image, reliability = [], []

@@ -36,6 +36,12 @@ TimeoutOption = Annotated[
 ]
 
 
+def _fail(message: str) -> typer.Exit:
+    """Print ``error: message`` as one line on stderr; the Exit (status 2) to raise."""
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(2)
+
+
 def service(
     mavlink: Annotated[
         str | None,
@@ -70,12 +76,12 @@ def service(
             config, mavlink=mavlink, bus={"namespaces": [namespace] if namespace else None}
         )
     except (SettingsError, ValueError) as error:
-        raise typer.BadParameter(str(error)) from None
+        raise _fail(str(error)) from None
     run(settings)
 
 
 def _node(namespace: str, connect: list[str] | None):
-    from trustnav_bus import BusSettings, Node
+    from trustnav_bus import BusSettings, Node, SettingsError
 
     overrides: dict = {
         "namespaces": [namespace],
@@ -85,9 +91,9 @@ def _node(namespace: str, connect: list[str] | None):
     if connect:
         overrides["connect"] = connect
     try:
-        return Node("vehicle_cli", BusSettings(**overrides))
-    except ValueError as error:
-        raise typer.BadParameter(str(error)) from None
+        return Node("vehicle_cli", BusSettings.from_flags(**overrides))
+    except SettingsError as error:
+        raise _fail(str(error)) from None
 
 
 _ids = itertools.count(int(time.time() * 1000) % 1_000_000_000)
@@ -269,7 +275,7 @@ def pattern(
 
     setup_logging()
     if kind not in ("line", "square"):
-        raise typer.BadParameter(f"pattern must be 'line' or 'square', got {kind!r}")
+        raise _fail(f"pattern must be 'line' or 'square', got {kind!r}")
     with _node(namespace, connect) as node:
         try:
             result = run_pattern(node, namespace, kind, size, speed, probe=probe)
