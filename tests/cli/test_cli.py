@@ -6,7 +6,6 @@ import sys
 import time
 from pathlib import Path
 
-import click
 import pytest
 import typer
 from testutil import wait_until
@@ -20,9 +19,10 @@ PEER = Path(__file__).parents[1] / "bus" / "peer.py"
 runner = CliRunner()
 
 
-def _command_paths(command: click.Command, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+def _command_paths(command, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
     paths = [prefix]
-    if isinstance(command, click.Group):
+    # typer builds its groups on its own copy of click: a group is what has subcommands.
+    if hasattr(command, "commands"):
         for name, sub in command.commands.items():
             paths += _command_paths(sub, (*prefix, name))
     return paths
