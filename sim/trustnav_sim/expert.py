@@ -196,14 +196,26 @@ class ExpertPlanner:
         v0: np.ndarray,
         goal: np.ndarray,
         virtual_points: np.ndarray | None = None,
+        *,
+        escape_m: float = 0.0,
+        nearest_free_goal: bool = False,
     ) -> ExpertTrajectory | ExpertFailure:
         """Expert trajectory from ``start`` [m] (3,) heading ``yaw`` [rad] with world velocity v0
-        [m/s] (3,) to ``goal`` [m] (3,), avoiding true geometry and ``virtual_points`` (N, 3)."""
+        [m/s] (3,) to ``goal`` [m] (3,), avoiding true geometry and ``virtual_points`` (N, 3).
+
+        A planner replanning on a live map (not the dataset's expert) meets starts and goals
+        its obstacles crowd: ``escape_m`` > 0 lets a start short of the clearance leave through
+        the voxels within escape_m that are no closer to an obstacle than it is, and
+        ``nearest_free_goal`` replaces a goal short of the clearance by the clear voxel nearest
+        to it."""
         cfg = self.config
         start, goal, v0 = (np.asarray(a, dtype=np.float64).reshape(3) for a in (start, goal, v0))
-        result = self._plan_in(cfg.region_margin_m, start, yaw, v0, goal, virtual_points)
+        options = (escape_m, nearest_free_goal)
+        result = self._plan_in(cfg.region_margin_m, start, yaw, v0, goal, virtual_points, *options)
         if isinstance(result, ExpertFailure) and result.reason == "no_path":
-            result = self._plan_in(cfg.wide_region_margin_m, start, yaw, v0, goal, virtual_points)
+            result = self._plan_in(
+                cfg.wide_region_margin_m, start, yaw, v0, goal, virtual_points, *options
+            )
         return result
 
     def _plan_in(
@@ -214,14 +226,23 @@ class ExpertPlanner:
         v0: np.ndarray,
         goal: np.ndarray,
         virtual_points: np.ndarray | None,
+        escape_m: float = 0.0,
+        nearest_free_goal: bool = False,
     ) -> ExpertTrajectory | ExpertFailure:
         cfg = self.config
         origin, shape = self._region(start, goal, margin)
         clearance = self._clearance(origin, shape, virtual_points)
         blocked = clearance < cfg.radius_m + cfg.margin_m
         i_start, i_goal = self._index(start, origin, shape), self._index(goal, origin, shape)
+        if blocked[i_start] and escape_m > 0:
+            near = self._within(origin, shape, start, escape_m)
+            blocked &= ~(near & (clearance >= clearance[i_start]))
         if blocked[i_start]:
             return ExpertFailure("start_blocked", f"start clearance {clearance[i_start]:.2f} m")
+        if blocked[i_goal] and nearest_free_goal and not blocked.all():
+            _, nearest = distance_transform_edt(blocked, return_indices=True)
+            i_goal = tuple(int(nearest[k][i_goal]) for k in range(3))
+            goal = origin + np.asarray(i_goal) * cfg.resolution_m
         if blocked[i_goal]:
             return ExpertFailure("goal_blocked", f"goal clearance {clearance[i_goal]:.2f} m")
         excess = clearance - (cfg.radius_m + cfg.margin_m)
@@ -238,6 +259,16 @@ class ExpertPlanner:
         voxel_path[0], voxel_path[-1] = start, goal
         path = self._smooth(self._shortcut(voxel_path, clearance, origin))
         return self._fly(path, start, yaw, v0)
+
+    def _within(
+        self, origin: np.ndarray, shape: tuple[int, int, int], point: np.ndarray, radius_m: float
+    ) -> np.ndarray:
+        """Voxels of the region whose centres lie within ``radius_m`` of ``point``."""
+        axes = [
+            origin[k] + np.arange(shape[k]) * self.config.resolution_m - point[k] for k in range(3)
+        ]
+        x, y, z = axes[0][:, None, None], axes[1][None, :, None], axes[2][None, None, :]
+        return x**2 + y**2 + z**2 <= radius_m**2
 
     def _region(
         self, start: np.ndarray, goal: np.ndarray, margin: float

@@ -11,7 +11,9 @@ from trustnav_planner.plan import (
     PlannerConfig,
     PlanningError,
     choose_candidate,
+    first_unsafe_waypoint,
     shift_plan,
+    stop_short,
     terminal_approach,
     within_limits,
 )
@@ -230,6 +232,47 @@ def test_flyable_candidates_come_first_and_an_unflyable_plan_is_reported() -> No
     )
     traj = strict.plan(_state(), GOAL, _esdf(), _reliability(), now_ns=NOW)
     assert traj.degraded and any("gateway will refuse" in w for w in traj.warnings)
+
+
+def test_a_plan_stops_short_before_its_first_unsafe_waypoint() -> None:
+    dt = 0.1
+    line = np.linspace([0.0, 0.0, 1.5], [4.65, 0.0, 1.5], 32)  # 1.5 m/s along x
+    clearance = np.where(line[:, 0] > 3.0, -0.1, 0.4)  # a wall's radius from x = 3 m on
+    unsafe = first_unsafe_waypoint(line, clearance, dt, 3.0, 6.0)
+    assert unsafe == 21 and line[unsafe - 1, 0] <= 3.0 < line[unsafe, 0]
+    stopped = stop_short(line, unsafe, dt, 2.5)
+    assert stopped.shape == line.shape
+    # never past the last safe waypoint, at rest there, within the limits on the way
+    assert stopped[:, 0].max() == pytest.approx(line[unsafe - 1, 0])
+    np.testing.assert_allclose(stopped[-5:], np.repeat(line[unsafe - 1][None], 5, 0))
+    assert within_limits(stopped[None], dt, 3.0, 6.0).tolist() == [True]
+    decel = -np.diff(stopped[:, 0], 2) / dt**2
+    assert decel.max() <= 2.5 + 1e-6
+    # the original timing until braking must start
+    np.testing.assert_allclose(stopped[:10], line[:10])
+    # speed and acceleration count too; a clear, flyable plan has no unsafe waypoint
+    fast = line * np.array([4.0, 1.0, 1.0])  # 6 m/s
+    assert first_unsafe_waypoint(fast, None, dt, 3.0, 6.0) == 1
+    assert first_unsafe_waypoint(line, np.full(32, 0.4), dt, 3.0, 6.0) is None
+
+
+def test_the_planner_stops_short_where_every_candidate_runs_into_an_obstacle(
+    planner: Planner,
+) -> None:
+    esdf = _esdf()
+    shape = esdf.hard.shape
+    centres = np.asarray(esdf.origin) + np.stack(np.indices(shape), -1) * esdf.resolution_m
+    near = np.linalg.norm(centres - np.array([1.0, 2.0, 1.5]), axis=-1) < 1.0
+    # clear within 1 m of the vehicle, an obstacle everywhere beyond
+    esdf = esdf.model_copy(update={"hard": np.where(near, 1.0, -0.5).astype(np.float16)})
+    traj = planner.plan(_state(), GOAL, esdf, _reliability(), now_ns=NOW)
+    assert any("stops short" in w for w in traj.warnings)
+    assert not any("inside the vehicle radius" in w for w in traj.warnings)
+    assert np.linalg.norm(traj.waypoints - np.array([1.0, 2.0, 1.5]), axis=1).max() < 1.0
+    np.testing.assert_allclose(traj.waypoints[-1], traj.waypoints[-2], atol=1e-6)
+    off = Planner(tiny_checkpoint(), replace(planner.config, stop_short=False))
+    traj = off.plan(_state(), GOAL, esdf, _reliability(), now_ns=NOW)
+    assert any("inside the vehicle radius" in w for w in traj.warnings)
 
 
 def test_terminal_approach_comes_to_rest_on_the_goal() -> None:

@@ -3,7 +3,7 @@
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
-from trustnav_planner.route import route_subgoal
+from trustnav_planner.route import height_first, route_subgoal
 
 RES = 0.1
 ORIGIN = (0.0, 0.0, 0.0)
@@ -84,7 +84,9 @@ def test_a_doorway_under_a_lintel_is_routed_at_the_goals_height() -> None:
     route = route_subgoal(hard, ORIGIN, RES, high, goal, 0.3, 3.5)
     # At the vehicle's 2.4 m the lintel closes the way; at the goal's 1.2 m it is open.
     assert route.reaches_goal and route.detour
-    np.testing.assert_allclose(route.subgoal, [4.5, 4.0, 1.2], atol=0.15)
+    # the height first: 1.2 m down, the rest of the 3.5 m along the route
+    along = float(np.sqrt(3.5**2 - 1.2**2))
+    np.testing.assert_allclose(route.subgoal, [1.0 + along, 4.0, 1.2], atol=0.15)
     # A vehicle already at the doorway's height keeps its own height's route.
     level = route_subgoal(hard, ORIGIN, RES, np.array([1.0, 4.0, 1.1]), goal, 0.3, 3.5)
     assert level.reaches_goal and not level.detour
@@ -92,3 +94,13 @@ def test_a_doorway_under_a_lintel_is_routed_at_the_goals_height() -> None:
     solid[39:42, 30:50, :20] = True
     closed = np.minimum(distance_transform_edt(~solid) * RES, 2.0).astype(np.float32)
     assert not route_subgoal(closed, ORIGIN, RES, high, goal, 0.3, 3.5).reaches_goal
+
+
+def test_a_far_goal_makes_its_height_difference_first() -> None:
+    # 0.7 m below, 12 m ahead: the whole 0.7 m within the 3.5 m sub-goal
+    sub = height_first(np.array([12.0, 0.0, -0.7]), 3.5)
+    np.testing.assert_allclose(sub, [np.sqrt(3.5**2 - 0.7**2), 0.0, -0.7])
+    # a near goal is its own sub-goal; a climb beyond the reach is capped at it
+    np.testing.assert_allclose(height_first(np.array([1.0, 1.0, 0.5]), 3.5), [1.0, 1.0, 0.5])
+    np.testing.assert_allclose(height_first(np.array([0.0, 10.0, 9.0]), 3.5), [0.0, 0.0, 3.5])
+    np.testing.assert_allclose(height_first(np.array([1e300, 0.0, 0.0]), 3.5), [3.5, 0.0, 0.0])

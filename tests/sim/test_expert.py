@@ -152,3 +152,24 @@ def test_grid_distance_matches_brute_force_within_its_horizon():
     assert np.abs(grid - exact)[near].max() < 1e-9
     assert np.all(grid[~near] >= 1.0 - 1e-9)
     assert (grid < 0).any()  # voxels inside the mirror are negative
+
+
+def test_a_crowded_start_escapes_and_a_crowded_goal_moves_to_the_nearest_clear_voxel():
+    planner = ExpertPlanner(TrueDistanceField(_scene([])))
+    start, goal = np.array([2.0, 3.0, 1.5]), np.array([8.0, 3.0, 1.5])
+    # virtual points 0.25 m beside the start and right on the goal (a live map's obstacles)
+    beside_start = np.array([[2.0, 3.25, 1.5]])
+    on_goal = np.array([[8.0, 3.0, 1.5]])
+    virtual = np.concatenate([beside_start, on_goal])
+    assert planner.plan(start, 0.0, np.zeros(3), goal, virtual).reason == "start_blocked"
+    assert planner.plan(start, 0.0, np.zeros(3), goal, on_goal).reason == "goal_blocked"
+    flown = planner.plan(
+        start, 0.0, np.zeros(3), goal, virtual, escape_m=0.5, nearest_free_goal=True
+    )
+    assert isinstance(flown, ExpertTrajectory)
+    # the start leaves without coming closer to the point beside it
+    to_start_point = np.linalg.norm(flown.path - beside_start, axis=1)
+    assert to_start_point.min() >= 0.25 - 0.15 / 2
+    # it ends at the clear voxel nearest the crowded goal: radius + margin from the point
+    end_gap = float(np.linalg.norm(flown.path[-1] - goal))
+    assert 0.35 - 0.15 <= end_gap <= 0.35 + 0.15

@@ -154,6 +154,19 @@ ABLATIONS: dict[str, Ablation] = {
             {"smoothing_end": 0.0},
         ),
         Ablation(
+            "height-first",
+            "planner-candidates",
+            "sub-goals that make the goal's height difference first (else on the straight line)",
+            {"subgoal_height_first": False},
+        ),
+        Ablation(
+            "stop-short",
+            "planner-candidates",
+            "the chosen plan brought to rest before its first unsafe waypoint when no candidate "
+            "is clear and within the limits",
+            {"stop_short": False},
+        ),
+        Ablation(
             "route-subgoals",
             "planner-candidates",
             "sub-goals along a route around the hard layer's obstacles",

@@ -2,8 +2,12 @@
 
 The same search and vehicle model that made the training data (trustnav_sim.expert), here on the
 room's known faces plus the occupied voxels of the ESDF the flight's mapping publishes, replanned
-at the planner's rate towards a sub-goal clipped like the diffusion planner's. Unobserved space
-counts as free, as it does for any planner that trusts its map.
+at the planner's rate towards the goal itself (a search sees the whole map: a sub-goal clipped
+along the straight line would land inside the wall it must go around). Unobserved space counts as
+free, as it does for any planner that trusts its map. A live map crowds what the dataset's expert
+never meets: a vehicle that ends up closer to a mapped voxel than the clearance leaves through the
+voxels within ESCAPE_M that bring it no closer, and a goal the map crowds is replaced by the
+nearest clear voxel.
 """
 
 from __future__ import annotations
@@ -12,11 +16,14 @@ import time
 
 import numpy as np
 
-from trustnav_planner.plan import PlannerConfig
 from trustnav_schemas.messages import EsdfMap, Goal, Trajectory, VehicleState
 from trustnav_sim.expert import ExpertConfig, ExpertFailure, ExpertPlanner
 from trustnav_sim.scene import Scene
 from trustnav_sim.truth import TrueDistanceField
+
+#: [m] around the vehicle, voxels a crowded start may leave through (above the expert's 0.35 m
+#: clearance, so a vehicle at any distance short of it finds a way out)
+ESCAPE_M = 0.5
 
 
 def occupied_points(esdf: EsdfMap) -> np.ndarray:
@@ -34,14 +41,12 @@ class SearchPlanner:
         scene: Scene,
         horizon: int,
         dt_s: float,
-        config: PlannerConfig,
         planner_id: str = "search",
     ) -> None:
         room = TrueDistanceField(scene.model_copy(update={"boxes": []}))
         self.expert = ExpertPlanner(room, ExpertConfig(horizon=horizon, dt_s=dt_s))
         self.horizon = horizon
         self.dt_s = dt_s
-        self.max_subgoal_m = config.max_subgoal_m
         self.planner_id = planner_id
 
     def plan(
@@ -50,12 +55,15 @@ class SearchPlanner:
         started = time.perf_counter()
         start = np.asarray(state.pose.position, dtype=np.float64)
         target = np.asarray(goal.position, dtype=np.float64)
-        distance = float(np.linalg.norm(target - start))
-        if distance > self.max_subgoal_m:
-            target = start + (target - start) * (self.max_subgoal_m / distance)
         obstacles = occupied_points(esdf) if esdf is not None else None
         result = self.expert.plan(
-            start, state.pose.yaw(), np.asarray(state.velocity, dtype=np.float64), target, obstacles
+            start,
+            state.pose.yaw(),
+            np.asarray(state.velocity, dtype=np.float64),
+            target,
+            obstacles,
+            escape_m=ESCAPE_M,
+            nearest_free_goal=True,
         )
         warnings: list[str] = []
         if isinstance(result, ExpertFailure):

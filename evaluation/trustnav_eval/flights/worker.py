@@ -152,7 +152,7 @@ class Worker:
             planner.sampler.config = config.planner.sampler
             planner.reset(job.noise_seed)
         else:
-            planner = SearchPlanner(scene, 32, 0.1, config.planner, planner_id=m.name)
+            planner = SearchPlanner(scene, 32, 0.1, planner_id=m.name)
         start, goal = np.asarray(job.spec.start), np.asarray(job.spec.goal)
         floor = float(scene.bounds[0][2])
         yaw = float(math.atan2(goal[1] - start[1], goal[0] - start[0]))

@@ -23,7 +23,7 @@ from trustnav_planner.costs import (
     trajectory_costs,
     unreliability_cost,
 )
-from trustnav_planner.route import route_subgoal
+from trustnav_planner.route import height_first, route_subgoal
 from trustnav_planner.sampler import Conditioning, CostInputs, GuidedSampler, SamplerConfig
 from trustnav_schemas.concepts import TAU_SOFT
 from trustnav_schemas.messages import EsdfMap, Goal, ReliabilityMap, Trajectory, VehicleState
@@ -50,6 +50,9 @@ class PlannerConfig:
 
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
     max_subgoal_m: float = 3.5  # a farther goal is replaced by the point this far along the way
+    # That sub-goal makes the goal's height difference first and goes the remaining distance
+    # horizontally (route.height_first), else it lies on the straight line to the goal.
+    subgoal_height_first: bool = True
     stale_state_s: float = 0.5
     stale_esdf_s: float = 2.0
     stale_reliability_s: float = 1.0
@@ -94,6 +97,13 @@ class PlannerConfig:
     # the gateway's max_speed_mps / max_accel_mps2), so candidates beyond them are not chosen.
     max_speed_mps: float = 3.0
     max_accel_mps2: float = 6.0
+    # Where no candidate is both clear of hard obstacles and within the limits, the chosen one is
+    # flown only along its stretch that is both, and brought to rest at that stretch's end at
+    # stop_decel_mps2 or less (a receding-horizon plan must end in a state it can stay in). A
+    # plan whose tail, 2-3 s ahead, runs into an obstacle is otherwise refused by the gateway as
+    # a whole, and a vehicle with no plan to go on holds where it is until one passes.
+    stop_short: bool = True
+    stop_decel_mps2: float = 2.5
     # Sub-goals along a route around the hard layer's obstacles (route.py) instead of along the
     # straight line: a goal behind a wall or a glass partition is approached around it. Not the
     # paper's planner, so off here and in `eval planner` (on single-frame maps, whose virtual
@@ -130,7 +140,13 @@ class PlannerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
-        for name in ("max_subgoal_m", "stale_state_s", "stale_esdf_s", "stale_reliability_s"):
+        for name in (
+            "max_subgoal_m",
+            "stale_state_s",
+            "stale_esdf_s",
+            "stale_reliability_s",
+            "stop_decel_mps2",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
@@ -254,6 +270,58 @@ def within_limits(
     return (speed <= max_speed_mps) & (accel <= max_accel_mps2)
 
 
+def first_unsafe_waypoint(
+    waypoints: np.ndarray,
+    clearance: np.ndarray | None,
+    dt_s: float,
+    max_speed_mps: float,
+    max_accel_mps2: float,
+) -> int | None:
+    """The first waypoint index of (H, 3) ``waypoints`` that is not safe to fly to: inside the
+    vehicle radius of a hard obstacle (``clearance`` (H,): hard distance minus the radius, None:
+    no layer) or reached over the speed limit or through the acceleration limit. None: all are."""
+    p = np.asarray(waypoints, dtype=np.float64)
+    bad = np.zeros(len(p), dtype=bool)
+    if clearance is not None:
+        bad |= np.asarray(clearance) < 0
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / dt_s
+    bad[1:] |= speed > max_speed_mps
+    accel = np.linalg.norm(np.diff(p, 2, axis=0), axis=1) / dt_s**2
+    bad[1:-1] |= accel > max_accel_mps2  # the second difference is centred on its waypoint
+    hits = np.flatnonzero(bad)
+    return int(hits[0]) if len(hits) else None
+
+
+def stop_short(waypoints: np.ndarray, unsafe: int, dt_s: float, decel_mps2: float) -> np.ndarray:
+    """(H, 3) waypoints at t = i dt that follow ``waypoints`` (H, 3) along their path and come to
+    rest on waypoint ``unsafe - 1`` (the last one before the unsafe one), holding there: the
+    original timing until the latest moment a constant deceleration of at most ``decel_mps2``
+    still stops there, then that deceleration (from the start, harder, when even that is late)."""
+    p = np.asarray(waypoints, dtype=np.float64)
+    h = len(p)
+    prefix = p[:unsafe]
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(prefix, axis=0), axis=1))])
+    s_stop = float(arc[-1])
+    if s_stop <= 1e-9:
+        return np.repeat(p[:1], h, axis=0)
+    speed = np.diff(arc) / dt_s  # over each interval of the prefix
+    # The latest waypoint j from which a deceleration within decel_mps2 stops by s_stop.
+    j, decel = 0, None
+    for k in range(len(speed)):
+        room = s_stop - arc[k]
+        if room <= 1e-9 or speed[k] ** 2 / (2 * room) > decel_mps2:
+            break
+        j, decel = k, max(speed[k] ** 2 / (2 * room), 1e-9)
+    if decel is None:  # too fast already: stop as hard as it takes
+        decel = max(speed[0] ** 2 / (2 * s_stop), 1e-9)
+    v_j = float(speed[j])
+    t = (np.arange(h) - j) * dt_s
+    braking = arc[j] + np.where(t < v_j / decel, v_j * t - 0.5 * decel * t**2, v_j**2 / (2 * decel))
+    s = np.where(np.arange(h) < j, np.concatenate([arc, np.full(h - len(arc), s_stop)]), braking)
+    s = np.minimum(s, s_stop)
+    return np.stack([np.interp(s, arc, prefix[:, a]) for a in range(3)], axis=-1)
+
+
 def terminal_approach(
     start: np.ndarray, v0: np.ndarray, goal: np.ndarray, horizon: int, dt_s: float, speed_mps: float
 ) -> np.ndarray:
@@ -343,7 +411,10 @@ class Planner:
         if not math.isfinite(distance):
             raise PlanningError(f"goal {goal.position} is not a finite point in the ego frame")
         if distance > cfg.max_subgoal_m:
-            goal_ego = (goal_ego / scale) * (scale / distance) * cfg.max_subgoal_m
+            if cfg.subgoal_height_first:  # ego z is world z
+                goal_ego = height_first(goal_ego, cfg.max_subgoal_m)
+            else:
+                goal_ego = (goal_ego / scale) * (scale / distance) * cfg.max_subgoal_m
             # Not a degradation: the far goal is reached through successive sub-goals.
             logger.debug(
                 "goal %.1f m away clipped to a sub-goal at %.1f m", distance, cfg.max_subgoal_m
@@ -367,6 +438,7 @@ class Planner:
                 np.asarray(goal.position, dtype=np.float64),
                 cfg.sampler.costs.radius_m,
                 min(cfg.max_subgoal_m, distance),
+                height_first_subgoal=cfg.subgoal_height_first,
             )
         if route is not None and route.detour:
             goal_ego = np.asarray(frame.to_ego(route.subgoal))
@@ -478,14 +550,37 @@ class Planner:
                 score = score + cfg.w_safe * safe
         chosen = choose_candidate(score, clearances, cfg.clearance_margin_m, flyable, seen)
         waypoints = candidates[chosen]
-        if not flyable[chosen]:
+        clearance = None if clearances is None else clearances[chosen]
+        unsafe = None
+        if cfg.stop_short and not (flyable[chosen] and (clearance is None or clearance >= 0)):
+            unsafe = first_unsafe_waypoint(
+                waypoints,
+                self._waypoint_clearances(waypoints, cost_inputs),
+                self.dt_s,
+                cfg.max_speed_mps,
+                cfg.max_accel_mps2,
+            )
+        if unsafe is not None and unsafe >= 2:
+            waypoints = stop_short(waypoints, unsafe, self.dt_s, cfg.stop_decel_mps2).astype(
+                np.float32
+            )
+            warnings.append(
+                f"no candidate is clear and within the limits: the chosen one stops short at "
+                f"waypoint {unsafe - 1} of {len(waypoints)}"
+            )
+            flyable_now = bool(
+                within_limits(waypoints[None], self.dt_s, cfg.max_speed_mps, cfg.max_accel_mps2)[0]
+            )
+            clearances_now = self._clearances(waypoints[None], cost_inputs)
+            clearance = None if clearances_now is None else float(clearances_now[0])
+        else:
+            flyable_now = bool(flyable[chosen])
+        if not flyable_now:
             warnings.append(
                 f"no candidate keeps within {cfg.max_speed_mps} m/s and {cfg.max_accel_mps2} m/s^2: "
                 "the gateway will refuse this plan"
             )
-        warnings += self._safety_warnings(
-            waypoints, None if clearances is None else clearances[chosen], cost_inputs
-        )
+        warnings += self._safety_warnings(waypoints, clearance, cost_inputs)
         velocities = np.gradient(waypoints, self.dt_s, axis=0).astype(np.float32)
         terms = costs.row(chosen)
         terms.update(subgoal_distance_m=float(np.linalg.norm(goal_ego)), goal_distance_m=distance)
@@ -600,6 +695,17 @@ class Planner:
         distance = cost_inputs.hard.lookup(torch.from_numpy(np.asarray(points_world, np.float32)))
         radius = self.config.sampler.costs.radius_m
         return distance.amin(dim=-1).numpy().astype(np.float64) - radius
+
+    def _waypoint_clearances(
+        self, waypoints_world: np.ndarray, cost_inputs: CostInputs
+    ) -> np.ndarray | None:
+        """(H,) hard-layer distance minus the vehicle radius [m] at each waypoint of one (H, 3)
+        world trajectory; None without a hard layer."""
+        if cost_inputs.hard is None:
+            return None
+        points = torch.from_numpy(np.asarray(waypoints_world, np.float32))
+        distance = cost_inputs.hard.lookup(points).numpy().astype(np.float64)
+        return distance - self.config.sampler.costs.radius_m
 
     def _unobserved_shares(
         self,

@@ -31,6 +31,27 @@ class Route:
     detour: bool
 
 
+def height_first(offset: np.ndarray, max_m: float) -> np.ndarray:
+    """The sub-goal offset [m] (3,) for a goal ``offset`` (3,) [m] from the vehicle (z up), at most
+    ``max_m`` away: the height difference first (up to max_m), the horizontal way with the
+    distance that remains. A vehicle off the requested height then returns to it within one
+    sub-goal; clipped along the straight line, it would return in proportion to the way made
+    (0.2 m of a 0.7 m error on a 12 m trip), and the plans' momentum would carry it further off.
+    A goal within max_m is its own sub-goal."""
+    offset = np.asarray(offset, dtype=np.float64)
+    scale = float(np.abs(offset).max())
+    if scale == 0.0 or scale * float(np.linalg.norm(offset / scale)) <= max_m:
+        return offset
+    dz = float(np.clip(offset[2], -max_m, max_m))
+    reach = math.sqrt(max(max_m**2 - dz**2, 0.0))
+    unit_xy = offset[:2] / scale
+    norm_xy = float(np.linalg.norm(unit_xy))
+    if norm_xy == 0.0:
+        return np.array([0.0, 0.0, dz])
+    xy = unit_xy / norm_xy * min(scale * norm_xy, reach)
+    return np.array([xy[0], xy[1], dz])
+
+
 def route_subgoal(
     hard: np.ndarray,
     origin: tuple[float, float, float],
@@ -40,6 +61,7 @@ def route_subgoal(
     radius_m: float,
     max_subgoal_m: float,
     escape_m: float = 0.3,
+    height_first_subgoal: bool = True,
 ) -> Route | None:
     """The point ``max_subgoal_m`` along the cheapest route from ``start`` to ``goal`` (world, [m])
     around the hard layer's obstacles (signed distance (X, Y, Z) [m], voxel (i, j, k) centred at
@@ -85,7 +107,16 @@ def route_subgoal(
     steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
     arc = np.concatenate([[0.0], np.cumsum(steps)])
     length = float(arc[-1])
-    target = min(max_subgoal_m, length)
+    if height_first_subgoal:
+        # The goal's height within max_subgoal_m of the vehicle's, the way along the route with
+        # the distance that remains (see height_first).
+        z = start[2] + float(np.clip(goal[2] - start[2], -max_subgoal_m, max_subgoal_m))
+        target = min(math.sqrt(max(max_subgoal_m**2 - (z - start[2]) ** 2, 0.0)), length)
+    else:
+        # The goal's height reached in proportion to the way along the route.
+        target = min(max_subgoal_m, length)
+        share = target / length if length > 1e-9 else 1.0
+        z = start[2] + share * (goal[2] - start[2]) if level == index[2] else goal[2]
     k = int(np.searchsorted(arc, target))
     if k == 0:
         xy = points[0]
@@ -94,13 +125,15 @@ def route_subgoal(
     else:
         w = (target - arc[k - 1]) / max(steps[k - 1], 1e-9)
         xy = points[k - 1] + w * (points[k] - points[k - 1])
-    # The height: the goal's, reached in proportion to the way along the route.
-    share = target / length if length > 1e-9 else 1.0
-    z = start[2] + share * (goal[2] - start[2]) if level == index[2] else goal[2]
     subgoal = np.array([xy[0], xy[1], z])
     straight = goal - start
     distance = float(np.linalg.norm(straight))
-    straight_sub = start + straight * min(1.0, max_subgoal_m / distance) if distance > 0 else goal
+    if distance == 0:
+        straight_sub = goal
+    elif height_first_subgoal:
+        straight_sub = start + height_first(straight, max_subgoal_m)
+    else:
+        straight_sub = start + straight * min(1.0, max_subgoal_m / distance)
     # A detour only where the straight way to the straight sub-goal is blocked and the route gets
     # around: in open space the grid's staircase and far virtual obstacles would only add wander.
     n = max(2, int(np.linalg.norm(straight_sub[:2] - start[:2]) / (0.5 * resolution_m)) + 1)
@@ -168,3 +201,4 @@ def _search_at(
     nearest = np.where(reachable, to_goal, np.inf)
     end = np.unravel_index(int(np.argmin(nearest)), nearest.shape)
     return (int(end[0]), int(end[1])), False, mcp, blocked
+
