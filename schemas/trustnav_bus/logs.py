@@ -13,10 +13,14 @@ FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 
 
 def setup_logging(verbose: bool = False, default_level: int = logging.INFO) -> None:
-    """Root logging on stderr: DEBUG with ``verbose``, else ``default_level``. Like
-    `logging.basicConfig`, it does nothing where the root logger already has a handler."""
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else default_level,
-        stream=sys.stderr,
-        format=FORMAT,
-    )
+    """Root logging on stderr: DEBUG with ``verbose``, else ``default_level``.
+
+    Where the root logger already has a handler (``trustnav`` configured it from --log-level
+    before the subcommand ran) its level is kept, unless ``verbose`` asks for DEBUG."""
+    root = logging.getLogger()
+    if not root.handlers:
+        logging.basicConfig(
+            level=logging.DEBUG if verbose else default_level, stream=sys.stderr, format=FORMAT
+        )
+    elif verbose:
+        root.setLevel(logging.DEBUG)

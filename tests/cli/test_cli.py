@@ -210,3 +210,29 @@ def test_keys_lists_instances_and_traffic(router_endpoint):
     finally:
         holder.terminate()
         holder.wait(timeout=10)
+
+
+def test_verbose_works_under_the_root_command():
+    # The root callback configures logging from --log-level first; a subcommand's --verbose
+    # must still turn DEBUG on (a second basicConfig alone does nothing).
+    code = (
+        "import logging, sys\n"
+        "from trustnav.cli import app\n"
+        "try:\n"
+        "    app(sys.argv[1:])\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "print(logging.getLevelName(logging.getLogger().level))\n"
+    )
+    args = ["--log-level", "warning", "eval", "flights", "--list-ablations"]
+    quiet = subprocess.run(
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=120
+    )
+    loud = subprocess.run(
+        [sys.executable, "-c", code, *args, "--verbose"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert quiet.stdout.strip().splitlines()[-1] == "WARNING", quiet.stderr
+    assert loud.stdout.strip().splitlines()[-1] == "DEBUG", loud.stderr
