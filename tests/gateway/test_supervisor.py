@@ -403,3 +403,10 @@ def test_holds_for_other_reasons_and_looking_turned_off_keep_the_heading():
     assert off.step(T0, flying()).hold_yaw is None
     with pytest.raises(ValueError, match="look_period_s"):
         SupervisorConfig(look_period_s=0.0)
+
+
+def test_the_limits_default_to_the_contracts_vehicle_limits():
+    from trustnav_schemas.vehicle import MAX_ACCEL_MPS2, MAX_SPEED_MPS
+
+    config = SupervisorConfig()
+    assert (config.max_speed_mps, config.max_accel_mps2) == (MAX_SPEED_MPS, MAX_ACCEL_MPS2)

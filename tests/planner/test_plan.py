@@ -353,3 +353,10 @@ def test_shift_plan_and_warm_start(planner: Planner) -> None:
     )
     assert second.waypoints.shape == (H, 3)
     assert planner.sampler.timesteps(fast=True, warm=True)[0] < 19
+
+
+def test_the_limits_default_to_the_contracts_vehicle_limits() -> None:
+    from trustnav_schemas.vehicle import MAX_ACCEL_MPS2, MAX_SPEED_MPS
+
+    config = PlannerConfig()
+    assert (config.max_speed_mps, config.max_accel_mps2) == (MAX_SPEED_MPS, MAX_ACCEL_MPS2)

@@ -27,6 +27,7 @@ from trustnav_planner.route import height_first, route_subgoal
 from trustnav_planner.sampler import Conditioning, CostInputs, GuidedSampler, SamplerConfig
 from trustnav_schemas.concepts import TAU_SOFT
 from trustnav_schemas.messages import EsdfMap, Goal, ReliabilityMap, Trajectory, VehicleState
+from trustnav_schemas.vehicle import MAX_ACCEL_MPS2, MAX_SPEED_MPS
 
 logger = logging.getLogger(__name__)
 
@@ -93,10 +94,10 @@ class PlannerConfig:
     # Candidates that keep this much beyond the vehicle radius from hard obstacles [m] are
     # preferred to those that only just keep the radius (ESDF voxels and tracking are not exact).
     clearance_margin_m: float = 0.1
-    # What the vehicle can fly: the gateway refuses plans beyond its limits (keep these equal to
-    # the gateway's max_speed_mps / max_accel_mps2), so candidates beyond them are not chosen.
-    max_speed_mps: float = 3.0
-    max_accel_mps2: float = 6.0
+    # What the vehicle can fly (trustnav_schemas.vehicle, the gateway's limits too): candidates
+    # beyond them are not chosen, since the gateway would refuse them.
+    max_speed_mps: float = MAX_SPEED_MPS
+    max_accel_mps2: float = MAX_ACCEL_MPS2
     # Where no candidate is both clear of hard obstacles and within the limits, the chosen one is
     # flown only along its stretch that is both, and brought to rest at that stretch's end at
     # stop_decel_mps2 or less (a receding-horizon plan must end in a state it can stay in). A

@@ -201,4 +201,3 @@ def _search_at(
     nearest = np.where(reachable, to_goal, np.inf)
     end = np.unravel_index(int(np.argmin(nearest)), nearest.shape)
     return (int(end[0]), int(end[1])), False, mcp, blocked
-

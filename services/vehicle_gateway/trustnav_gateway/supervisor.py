@@ -17,6 +17,7 @@ import numpy as np
 from trustnav_gateway.occupancy import OccupancyGrid, first_occupied, segment_points
 from trustnav_gateway.setpoints import Plan, Sample, flown_path, sample, stopping_point
 from trustnav_schemas.messages import EsdfMap, SafetyEvent
+from trustnav_schemas.vehicle import MAX_ACCEL_MPS2, MAX_SPEED_MPS
 
 logger = logging.getLogger(__name__)
 
@@ -28,7 +29,8 @@ class SupervisorConfig:
     stale_after_s: a plan whose first waypoint is older than this is not flown (brake and hold).
     future_tolerance_s: a plan stamped further in the future than this is refused (clock trouble).
     max_jump_m: the plan, sampled now, must be this close to the vehicle.
-    max_speed_mps / max_accel_mps2: limits on the plan's velocity and acceleration profile.
+    max_speed_mps / max_accel_mps2: limits on the plan's velocity and acceleration profile
+        (defaults: trustnav_schemas.vehicle, which the planner chooses within).
     max_tracking_error_m: while tracking, a larger gap to the setpoint stops the plan and holds.
     geofence_min / geofence_max: corners of the allowed box [m]; every waypoint must lie inside.
     brake_decel_mps2: deceleration assumed for the stopping point the hold flies to (2.5 stops the
@@ -62,8 +64,8 @@ class SupervisorConfig:
     stale_after_s: float = 0.5
     future_tolerance_s: float = 0.2
     max_jump_m: float = 1.0
-    max_speed_mps: float = 3.0
-    max_accel_mps2: float = 6.0
+    max_speed_mps: float = MAX_SPEED_MPS
+    max_accel_mps2: float = MAX_ACCEL_MPS2
     max_tracking_error_m: float = 2.0
     geofence_min: tuple[float, float, float] = (-20.0, -20.0, 0.0)
     geofence_max: tuple[float, float, float] = (20.0, 20.0, 6.0)
