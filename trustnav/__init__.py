@@ -1,1 +1,1 @@
-"""trustnav command line, process supervisor, introspection, recorder, replay and dashboard bridge."""
+"""trustnav command line, process launcher, introspection, recorder, replay and dashboard bridge."""

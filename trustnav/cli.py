@@ -175,7 +175,7 @@ def up(
     """
     import os
 
-    from trustnav.supervisor import ServiceEntry, Supervisor, UpConfig
+    from trustnav.launcher import Launcher, ServiceEntry, UpConfig
     from trustnav_bus import SettingsError
 
     try:
@@ -206,7 +206,7 @@ def up(
         env.setdefault("TRUSTNAV_BUS_CONNECT", json.dumps([listen]))
     names = ", ".join(["router"] * up_config.router.enabled + [s.name for s in up_config.services])
     typer.secho(f"trustnav up: {names} (Ctrl-C to stop)", err=True, fg="green")
-    Supervisor(up_config, env=env, log_dir=log_dir).run()
+    Launcher(up_config, env=env, log_dir=log_dir).run()
 
 
 def _register_services() -> None:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from trustnav.demo.report import VEHICLE_RADIUS_M, FlightLog, plot, summarise
-from trustnav.supervisor import ServiceEntry, Supervisor, UpConfig
+from trustnav.launcher import Launcher, ServiceEntry, UpConfig
 from trustnav_bus import BusSettings, Node, RequestError
 from trustnav_schemas import keys
 from trustnav_schemas.messages import (
@@ -357,11 +357,11 @@ def run_demo(config: DemoConfig, progress=print) -> list[dict]:
     up_config = UpConfig(
         router={"listen": [endpoint]}, services=_services(config, run_dir, scene_path, starts, goal)
     )
-    supervisor = Supervisor(up_config, env=env, log_dir=run_dir / "logs")
-    supervisor_thread = threading.Thread(target=supervisor.run, name="supervisor", daemon=True)
+    launcher = Launcher(up_config, env=env, log_dir=run_dir / "logs")
+    launcher_thread = threading.Thread(target=launcher.run, name="launcher", daemon=True)
     started = time.monotonic()
     progress(f"demo: {scene.name}, {config.vehicles} vehicle(s), run folder {run_dir}")
-    supervisor_thread.start()
+    launcher_thread.start()
     settings = BusSettings(connect=[endpoint], namespaces=namespaces, instance="demo")
     summaries: list[dict] = []
     try:
@@ -369,7 +369,7 @@ def run_demo(config: DemoConfig, progress=print) -> list[dict]:
             watcher = _Watcher(node, namespaces)
             _await_services(node, namespaces, run_dir, config.startup_timeout_s, progress)
             progress(f"demo: all services up after {time.monotonic() - started:.0f} s")
-            _fly(node, watcher, namespaces, starts, goal, config, supervisor, progress)
+            _fly(node, watcher, namespaces, starts, goal, config, launcher, progress)
             node.wait(1.0)
         duration = time.monotonic() - started
         for ns in namespaces:
@@ -382,8 +382,8 @@ def run_demo(config: DemoConfig, progress=print) -> list[dict]:
                 }
             )
     finally:
-        supervisor.stop()
-        supervisor_thread.join(timeout=30)
+        launcher.stop()
+        launcher_thread.join(timeout=30)
     summary = (
         summaries[0]
         if len(summaries) == 1
@@ -432,7 +432,7 @@ def _await_services(
             raise DemoError("interrupted")
 
 
-def _fly(node, watcher, namespaces, starts, goal, config: DemoConfig, supervisor, progress) -> None:
+def _fly(node, watcher, namespaces, starts, goal, config: DemoConfig, launcher, progress) -> None:
     command_id = 1
     for ns in namespaces:
         _wait(
@@ -483,7 +483,7 @@ def _fly(node, watcher, namespaces, starts, goal, config: DemoConfig, supervisor
             last_goal_publish = now
         while kills and now - flight_start >= kills[0][1]:
             service, _ = kills.pop(0)
-            _kill(supervisor, service, watcher, progress)
+            _kill(launcher, service, watcher, progress)
         for ns in namespaces:
             state = watcher.latest(ns)
             if (
@@ -539,8 +539,8 @@ def _fly(node, watcher, namespaces, starts, goal, config: DemoConfig, supervisor
         command_id += 1
 
 
-def _kill(supervisor: Supervisor, service: str, watcher: _Watcher, progress) -> None:
-    for managed in supervisor.processes:
+def _kill(launcher: Launcher, service: str, watcher: _Watcher, progress) -> None:
+    for managed in launcher.processes:
         if managed.name == service and managed.process is not None:
             managed.process.kill()
             for log_ in watcher.logs.values():

@@ -2,7 +2,7 @@
 
 Restarts a crashed process with exponential backoff and says so; on Ctrl-C or SIGTERM stops every
 child (SIGTERM, then SIGKILL after a grace period) so no orphan is left. Children also get
-PR_SET_PDEATHSIG, so they die with a supervisor that was killed outright.
+PR_SET_PDEATHSIG, so they die with a launcher that was killed outright.
 """
 
 import contextlib
@@ -32,7 +32,7 @@ _PR_SET_PDEATHSIG = 1
 
 
 def _die_with_parent() -> None:
-    """Runs in the child between fork and exec (Linux): SIGTERM when the supervisor dies."""
+    """Runs in the child between fork and exec (Linux): SIGTERM when the launcher dies."""
     with contextlib.suppress(OSError):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
@@ -122,7 +122,7 @@ class ManagedProcess:
 SHARED_CORE_THREADS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-class Supervisor:
+class Launcher:
     """Starts, watches, restarts and stops a set of processes."""
 
     def __init__(

@@ -11,7 +11,7 @@ from pathlib import Path
 import psutil
 from testutil import free_port, wait_for_port, wait_until
 
-from trustnav.supervisor import ServiceEntry, Supervisor, UpConfig
+from trustnav.launcher import Launcher, ServiceEntry, UpConfig
 from trustnav_bus import BusSettings, Node
 from trustnav_schemas import keys
 
@@ -29,19 +29,19 @@ def test_crashing_process_is_restarted_with_backoff():
     config = UpConfig(
         router={"enabled": False}, services=[crash, steady], backoff_initial_s=0.2, stop_grace_s=2
     )
-    supervisor = Supervisor(config)
-    thread = threading.Thread(target=supervisor.run, kwargs={"poll_s": 0.05})
+    launcher = Launcher(config)
+    thread = threading.Thread(target=launcher.run, kwargs={"poll_s": 0.05})
     thread.start()
     try:
-        crasher = supervisor.processes[0]
+        crasher = launcher.processes[0]
         assert wait_until(lambda: crasher.restarts >= 3, timeout=10)
         assert set(crasher.exit_codes) == {3}
         assert crasher.backoff_s >= 0.8  # 0.2, 0.4, 0.8: doubling
-        steady_process = supervisor.processes[1]
+        steady_process = launcher.processes[1]
         assert steady_process.restarts == 0 and steady_process.process.poll() is None
         pid = steady_process.process.pid
     finally:
-        supervisor.stop()
+        launcher.stop()
         thread.join(timeout=10)
     assert not thread.is_alive()
     assert not psutil.pid_exists(pid) or psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
@@ -64,10 +64,10 @@ def _children(process: subprocess.Popen) -> list[psutil.Process]:
 def test_children_get_one_numeric_thread_unless_the_caller_chose():
     entry = ServiceEntry(name="child", command=[sys.executable, "-c", "pass"])
     config = UpConfig(router={"enabled": False}, services=[entry])
-    quiet = Supervisor(config, env={"PATH": "/usr/bin"})
+    quiet = Launcher(config, env={"PATH": "/usr/bin"})
     assert quiet.processes[0].env["OMP_NUM_THREADS"] == "1"
     assert quiet.processes[0].env["OPENBLAS_NUM_THREADS"] == "1"
-    chosen = Supervisor(config, env={"OMP_NUM_THREADS": "4"})
+    chosen = Launcher(config, env={"OMP_NUM_THREADS": "4"})
     assert chosen.processes[0].env["OMP_NUM_THREADS"] == "4"
 
 
@@ -111,7 +111,7 @@ def test_children_die_with_a_killed_supervisor(tmp_path):
     up.kill()
     up.wait()
     _gone, alive = psutil.wait_procs(children, timeout=10)
-    assert not alive, f"orphans left after SIGKILL of the supervisor: {alive}"
+    assert not alive, f"orphans left after SIGKILL of the launcher: {alive}"
 
 
 def test_unknown_service_is_refused_with_the_installed_list():
