@@ -23,7 +23,7 @@ from trustnav_planner.costs import (
     trajectory_costs,
     unreliability_cost,
 )
-from trustnav_planner.route import height_first, route_subgoal
+from trustnav_planner.route import Route, height_first, route_subgoal
 from trustnav_planner.sampler import Conditioning, CostInputs, GuidedSampler, SamplerConfig
 from trustnav_schemas.concepts import TAU_SOFT
 from trustnav_schemas.messages import EsdfMap, Goal, ReliabilityMap, Trajectory, VehicleState
@@ -339,6 +339,32 @@ def terminal_approach(
     return start + v0 * tau + a3 * tau**3 + a4 * tau**4 + a5 * tau**5
 
 
+@dataclass(frozen=True)
+class Target:
+    """Where the candidates are steered: goal_ego, the sub-goal in the ego frame [m] (3,);
+    distance_m, the goal's own distance [m]; route, the route it was taken along (None: none)."""
+
+    goal_ego: np.ndarray
+    distance_m: float
+    route: Route | None
+
+
+@dataclass(frozen=True)
+class Scores:
+    """What choose_candidate weighs, per candidate (K,): total, the cost C plus w_unobserved x
+    the unobserved share plus w_safe x C_safe; clearances, the least hard distance minus the
+    radius [m] (None: no hard layer); flyable, within the vehicle's limits; seen, mostly in
+    observed space (None: no map); unobserved, the unobserved share; safe, C_safe (None: not
+    scored)."""
+
+    total: np.ndarray
+    clearances: np.ndarray | None
+    flyable: np.ndarray
+    seen: np.ndarray | None
+    unobserved: np.ndarray | None
+    safe: np.ndarray | None
+
+
 class Planner:
     """A loaded checkpoint plus its sampler; one per thread (the sampler's scheduler is stateful)."""
 
@@ -390,21 +416,77 @@ class Planner:
     ) -> Trajectory:
         """Plan from ``state`` towards ``goal``. ``previous``: the last plan, for a warm start.
 
+        The steps: the inputs (their age, the map's grids once per map, the tokens), the sub-goal,
+        the candidates (sampled, fitted, and the hand-made ones), their scores, the choice, and
+        the chosen plan made safe to fly (stop_short) and published with every warning.
+
         Raises PlanningError only where no plan can be trusted (corrupted ESDF and esdf_nan='refuse')."""
-        start = time.perf_counter()
+        started = time.perf_counter()
         now_ns = time.time_ns() if now_ns is None else now_ns
         cfg = self.config
         warnings: list[str] = []
         inputs = {"state": state.stamp_ns, "goal": goal.stamp_ns}
-
-        def age_s(stamp_ns: int) -> float:
-            return (now_ns - stamp_ns) * 1e-9
-
-        if age_s(state.stamp_ns) > cfg.stale_state_s:
-            warnings.append(
-                f"vehicle state is {age_s(state.stamp_ns):.2f} s old (> {cfg.stale_state_s} s)"
-            )
+        state_age_s = (now_ns - state.stamp_ns) * 1e-9
+        if state_age_s > cfg.stale_state_s:
+            warnings.append(f"vehicle state is {state_age_s:.2f} s old (> {cfg.stale_state_s} s)")
         frame = EgoFrame(state.pose.position, state.pose.yaw())
+        target = self._target(state, goal, frame)
+        cost_inputs, esdf_warnings = self._cost_inputs(esdf, frame, now_ns)
+        warnings += esdf_warnings
+        if esdf is not None:
+            inputs["esdf"] = esdf.stamp_ns
+        target = self._routed(target, state, goal, frame, cost_inputs)
+        image_tokens, reliability_tokens, rel_warnings = self._tokens(reliability, now_ns)
+        warnings += rel_warnings
+        if reliability is not None:
+            inputs["reliability"] = reliability.stamp_ns
+        v0_ego = frame.rotate_to_ego(np.asarray(state.velocity, dtype=np.float64))
+        cond = Conditioning(
+            v0=torch.from_numpy(v0_ego.astype(np.float32)),
+            goal=torch.from_numpy(target.goal_ego.astype(np.float32)),
+            image_tokens=image_tokens,
+            reliability_tokens=reliability_tokens,
+        )
+        candidates, costs = self._candidates(
+            state, goal, frame, cond, cost_inputs, esdf, target, previous, now_ns
+        )
+        scores = self._scores(candidates, costs, cost_inputs, esdf, reliability, state, warnings)
+        chosen = choose_candidate(
+            scores.total, scores.clearances, cfg.clearance_margin_m, scores.flyable, scores.seen
+        )
+        waypoints = self._made_safe(candidates[chosen], chosen, scores, cost_inputs, warnings)
+        terms = costs.row(chosen)
+        terms.update(
+            subgoal_distance_m=float(np.linalg.norm(target.goal_ego)),
+            goal_distance_m=target.distance_m,
+        )
+        if target.route is not None:
+            terms["route_m"] = target.route.length_m
+        if scores.unobserved is not None:
+            terms["unobserved_share"] = float(scores.unobserved[chosen])
+        if scores.safe is not None:
+            terms["safe"] = float(scores.safe[chosen])
+        terms["score"] = float(scores.total[chosen])
+        return Trajectory(
+            stamp_ns=state.stamp_ns,
+            planner=self.planner_id,
+            goal_id=goal.goal_id,
+            dt_s=self.dt_s,
+            waypoints=waypoints,
+            velocities=np.gradient(waypoints, self.dt_s, axis=0).astype(np.float32),
+            candidates=candidates,
+            candidate_costs=scores.total.astype(np.float32),
+            chosen=chosen,
+            cost_terms=terms,
+            inputs=inputs,
+            latency_ms=(time.perf_counter() - started) * 1e3,
+            degraded=bool(warnings),
+            warnings=warnings,
+        )
+
+    def _target(self, state: VehicleState, goal: Goal, frame: EgoFrame) -> Target:
+        """The goal in the ego frame, a far one replaced by its sub-goal (max_subgoal_m)."""
+        cfg = self.config
         goal_ego = np.asarray(frame.to_ego(np.asarray(goal.position, dtype=np.float64)))
         # Scaled norm: a goal at 1e300 m must still give a direction, not inf * 0.
         scale = float(np.abs(goal_ego).max())
@@ -420,45 +502,57 @@ class Planner:
             logger.debug(
                 "goal %.1f m away clipped to a sub-goal at %.1f m", distance, cfg.max_subgoal_m
             )
-        v0_ego = frame.rotate_to_ego(np.asarray(state.velocity, dtype=np.float64))
+        return Target(goal_ego, distance, None)
 
-        start_position = np.asarray(state.pose.position, dtype=np.float64)
-        start_velocity = np.asarray(state.velocity, dtype=np.float64)
-        cost_inputs, esdf_warnings = self._cost_inputs(esdf, frame, now_ns)
-        warnings += esdf_warnings
-        if esdf is not None:
-            inputs["esdf"] = esdf.stamp_ns
-        route = None
-        if cfg.route_subgoals and cost_inputs.hard is not None:
-            hard = cost_inputs.hard
-            route = route_subgoal(
-                hard.bounded_distance(),
-                hard.origin,
-                hard.resolution_m,
-                start_position,
-                np.asarray(goal.position, dtype=np.float64),
-                cfg.sampler.costs.radius_m,
-                min(cfg.max_subgoal_m, distance),
-                height_first_subgoal=cfg.subgoal_height_first,
-            )
-        if route is not None and route.detour:
-            goal_ego = np.asarray(frame.to_ego(route.subgoal))
-        image_tokens, reliability_tokens, rel_warnings = self._tokens(reliability, now_ns)
-        warnings += rel_warnings
-        if reliability is not None:
-            inputs["reliability"] = reliability.stamp_ns
+    def _routed(
+        self,
+        target: Target,
+        state: VehicleState,
+        goal: Goal,
+        frame: EgoFrame,
+        cost_inputs: CostInputs,
+    ) -> Target:
+        """``target`` with its sub-goal taken along a route around the hard layer's obstacles
+        where the straight way is blocked (route_subgoals; route.py)."""
+        cfg = self.config
+        if not cfg.route_subgoals or cost_inputs.hard is None:
+            return target
+        hard = cost_inputs.hard
+        route = route_subgoal(
+            hard.bounded_distance(),
+            hard.origin,
+            hard.resolution_m,
+            np.asarray(state.pose.position, dtype=np.float64),
+            np.asarray(goal.position, dtype=np.float64),
+            cfg.sampler.costs.radius_m,
+            min(cfg.max_subgoal_m, target.distance_m),
+            height_first_subgoal=cfg.subgoal_height_first,
+        )
+        if route is None:
+            return target
+        goal_ego = np.asarray(frame.to_ego(route.subgoal)) if route.detour else target.goal_ego
+        return Target(goal_ego, target.distance_m, route)
 
+    def _candidates(
+        self,
+        state: VehicleState,
+        goal: Goal,
+        frame: EgoFrame,
+        cond: Conditioning,
+        cost_inputs: CostInputs,
+        esdf: EsdfMap | None,
+        target: Target,
+        previous: Trajectory | None,
+        now_ns: int,
+    ) -> tuple[np.ndarray, CostTerms]:
+        """(K, H, 3) world candidates and their cost terms: the sampler's (warm-started from
+        ``previous`` for the same goal), each fitted (smoothing), then the hand-made ones."""
+        cfg = self.config
         warm = None
         if cfg.warm_start and previous is not None and previous.goal_id == goal.goal_id:
             shifted = shift_plan(previous, now_ns, frame, self.horizon, self.dt_s)
             if shifted is not None and np.isfinite(shifted).all():
                 warm = torch.from_numpy(shifted.astype(np.float32))
-        cond = Conditioning(
-            v0=torch.from_numpy(v0_ego.astype(np.float32)),
-            goal=torch.from_numpy(goal_ego.astype(np.float32)),
-            image_tokens=image_tokens,
-            reliability_tokens=reliability_tokens,
-        )
         result = self.sampler.sample(
             cond,
             cost_inputs,
@@ -470,6 +564,8 @@ class Planner:
         if not np.isfinite(candidates_ego).all():
             raise PlanningError("the sampler produced non-finite waypoints (corrupted checkpoint?)")
         candidates = frame.to_world(candidates_ego).astype(np.float32)
+        start_position = np.asarray(state.pose.position, dtype=np.float64)
+        start_velocity = np.asarray(state.velocity, dtype=np.float64)
         if cfg.smoothing > 0:
             # Every candidate is fitted and then judged as fitted (clearance, limits): a raw
             # sample is never flyable, and a fit that cuts a corner is caught by its clearance.
@@ -482,33 +578,7 @@ class Planner:
                 cfg.smoothing_end,
             ).astype(np.float32)
         costs = result.costs
-        # Hand-made candidates the denoiser does not sample well, judged like the sampled ones.
-        extra: list[tuple[np.ndarray, bool]] = []  # (target, is a turn)
-        if 0 < distance <= cfg.terminal_approach_m:
-            extra.append((np.asarray(goal.position, dtype=np.float64), False))
-        bearing = math.degrees(math.atan2(abs(goal_ego[1]), goal_ego[0]))
-        hovering = float(np.linalg.norm(start_velocity)) < TURN_MAX_SPEED_MPS
-        if cfg.turn_toward_goal_deg > 0 and bearing > cfg.turn_toward_goal_deg and hovering:
-            heading = np.array([goal_ego[0], goal_ego[1], 0.0]) / math.hypot(*goal_ego[:2])
-            extra.append((np.asarray(frame.to_world(heading * cfg.turn_step_m)), True))
-        for target, turning in extra:
-            approach = terminal_approach(
-                start_position,
-                start_velocity,
-                target,
-                self.horizon,
-                self.dt_s,
-                cfg.terminal_speed_mps,
-            )
-            if turning:
-                # The camera is not looking where a turn goes: only through space the map has
-                # observed, beyond the camera's own near limit (a lintel the vehicle flew up
-                # beside unseen was hit once when unobserved space counted as free here).
-                unseen = self._unobserved_shares(
-                    approach[None], esdf, start_position, grace_m=TURN_GRACE_M
-                )
-                if unseen is None or unseen[0] > 0:
-                    continue
+        for approach in self._hand_made(state, goal, frame, esdf, target):
             approach_ego = torch.from_numpy(frame.to_ego(approach).astype(np.float32))[None]
             approach_costs = trajectory_costs(
                 approach_ego,
@@ -525,16 +595,76 @@ class Planner:
                     for n in ("obs", "goal", "perc", "total")
                 )
             )
+        return candidates, costs
+
+    def _hand_made(
+        self,
+        state: VehicleState,
+        goal: Goal,
+        frame: EgoFrame,
+        esdf: EsdfMap | None,
+        target: Target,
+    ) -> list[np.ndarray]:
+        """(H, 3) world candidates the denoiser does not sample well, judged like the sampled
+        ones: the terminal approach near the goal, and the turn towards a goal behind the camera."""
+        cfg = self.config
+        start_position = np.asarray(state.pose.position, dtype=np.float64)
+        start_velocity = np.asarray(state.velocity, dtype=np.float64)
+        goal_ego = target.goal_ego
+        extra: list[tuple[np.ndarray, bool]] = []  # (target, is a turn)
+        if 0 < target.distance_m <= cfg.terminal_approach_m:
+            extra.append((np.asarray(goal.position, dtype=np.float64), False))
+        bearing = math.degrees(math.atan2(abs(goal_ego[1]), goal_ego[0]))
+        hovering = float(np.linalg.norm(start_velocity)) < TURN_MAX_SPEED_MPS
+        if cfg.turn_toward_goal_deg > 0 and bearing > cfg.turn_toward_goal_deg and hovering:
+            heading = np.array([goal_ego[0], goal_ego[1], 0.0]) / math.hypot(*goal_ego[:2])
+            extra.append((np.asarray(frame.to_world(heading * cfg.turn_step_m)), True))
+        approaches = []
+        for end, turning in extra:
+            approach = terminal_approach(
+                start_position,
+                start_velocity,
+                end,
+                self.horizon,
+                self.dt_s,
+                cfg.terminal_speed_mps,
+            )
+            if turning:
+                # The camera is not looking where a turn goes: only through space the map has
+                # observed, beyond the camera's own near limit (unobserved space is not free
+                # beside a vehicle that cannot see it).
+                unseen = self._unobserved_shares(
+                    approach[None], esdf, start_position, grace_m=TURN_GRACE_M
+                )
+                if unseen is None or unseen[0] > 0:
+                    continue
+            approaches.append(approach)
+        return approaches
+
+    def _scores(
+        self,
+        candidates: np.ndarray,
+        costs: CostTerms,
+        cost_inputs: CostInputs,
+        esdf: EsdfMap | None,
+        reliability: ReliabilityMap | None,
+        state: VehicleState,
+        warnings: list[str],
+    ) -> Scores:
+        """What the choice weighs for each (K, H, 3) candidate (see Scores); a reliability map
+        without camera geometry is reported in ``warnings``."""
+        cfg = self.config
+        start_position = np.asarray(state.pose.position, dtype=np.float64)
         clearances = self._clearances(candidates, cost_inputs)
         flyable = within_limits(candidates, self.dt_s, cfg.max_speed_mps, cfg.max_accel_mps2)
         unobserved = self._unobserved_shares(candidates, esdf, start_position)
         seen = None
-        score = costs.total.numpy().astype(np.float64)
+        total = costs.total.numpy().astype(np.float64)
         if unobserved is not None:
             # Where every candidate runs into unseen space, those that run least into it.
             limit = max(cfg.max_unobserved_share, float(unobserved.min()) + cfg.unobserved_slack)
             seen = unobserved <= limit
-            score = score + cfg.w_unobserved * unobserved
+            total = total + cfg.w_unobserved * unobserved
         safe = None
         if cfg.w_safe > 0 and reliability is not None:
             if reliability.intrinsics is None:
@@ -548,12 +678,25 @@ class Planner:
                     reliability.intrinsics.focal_centre(),
                     reliability.T_world_camera.matrix(),
                 )
-                score = score + cfg.w_safe * safe
-        chosen = choose_candidate(score, clearances, cfg.clearance_margin_m, flyable, seen)
-        waypoints = candidates[chosen]
-        clearance = None if clearances is None else clearances[chosen]
+                total = total + cfg.w_safe * safe
+        return Scores(total, clearances, flyable, seen, unobserved, safe)
+
+    def _made_safe(
+        self,
+        waypoints: np.ndarray,
+        chosen: int,
+        scores: Scores,
+        cost_inputs: CostInputs,
+        warnings: list[str],
+    ) -> np.ndarray:
+        """The chosen (H, 3) candidate as it is published: stopped short of its first unsafe
+        waypoint where it is not clear and flyable (stop_short), every remaining safety finding
+        reported in ``warnings``."""
+        cfg = self.config
+        clearance = None if scores.clearances is None else scores.clearances[chosen]
+        flyable = bool(scores.flyable[chosen])
         unsafe = None
-        if cfg.stop_short and not (flyable[chosen] and (clearance is None or clearance >= 0)):
+        if cfg.stop_short and not (flyable and (clearance is None or clearance >= 0)):
             unsafe = first_unsafe_waypoint(
                 waypoints,
                 self._waypoint_clearances(waypoints, cost_inputs),
@@ -569,45 +712,18 @@ class Planner:
                 f"no candidate is clear and within the limits: the chosen one stops short at "
                 f"waypoint {unsafe - 1} of {len(waypoints)}"
             )
-            flyable_now = bool(
+            flyable = bool(
                 within_limits(waypoints[None], self.dt_s, cfg.max_speed_mps, cfg.max_accel_mps2)[0]
             )
-            clearances_now = self._clearances(waypoints[None], cost_inputs)
-            clearance = None if clearances_now is None else float(clearances_now[0])
-        else:
-            flyable_now = bool(flyable[chosen])
-        if not flyable_now:
+            clearances = self._clearances(waypoints[None], cost_inputs)
+            clearance = None if clearances is None else float(clearances[0])
+        if not flyable:
             warnings.append(
                 f"no candidate keeps within {cfg.max_speed_mps} m/s and {cfg.max_accel_mps2} m/s^2: "
                 "the gateway will refuse this plan"
             )
         warnings += self._safety_warnings(waypoints, clearance, cost_inputs)
-        velocities = np.gradient(waypoints, self.dt_s, axis=0).astype(np.float32)
-        terms = costs.row(chosen)
-        terms.update(subgoal_distance_m=float(np.linalg.norm(goal_ego)), goal_distance_m=distance)
-        if route is not None:
-            terms["route_m"] = route.length_m
-        if unobserved is not None:
-            terms["unobserved_share"] = float(unobserved[chosen])
-        if safe is not None:
-            terms["safe"] = float(safe[chosen])
-        terms["score"] = float(score[chosen])
-        return Trajectory(
-            stamp_ns=state.stamp_ns,
-            planner=self.planner_id,
-            goal_id=goal.goal_id,
-            dt_s=self.dt_s,
-            waypoints=waypoints,
-            velocities=velocities,
-            candidates=candidates,
-            candidate_costs=score.astype(np.float32),
-            chosen=chosen,
-            cost_terms=terms,
-            inputs=inputs,
-            latency_ms=(time.perf_counter() - start) * 1e3,
-            degraded=bool(warnings),
-            warnings=warnings,
-        )
+        return waypoints
 
     def _cost_inputs(
         self, esdf: EsdfMap | None, frame: EgoFrame, now_ns: int
