@@ -301,92 +301,149 @@ def _free(
     return all(x1 <= a0 or x0 >= a1 or y1 <= b0 or y0 >= b1 for a0, b0, a1, b1 in taken)
 
 
+class _Hall:
+    """What the steps of generate_scene share: the builder and its random stream, the hall's
+    size, which side holds the shelves, the open floor's y span, and the footprints taken."""
+
+    def __init__(self, rng: np.random.Generator, cfg: SceneConfig) -> None:
+        self.rng, self.cfg = rng, cfg
+        self.b = _Builder(rng)
+        self.length = self.b.uniform(cfg.length_m)
+        self.width = self.b.uniform(cfg.width_m)
+        self.height = self.b.uniform(cfg.height_m)
+        self.shelves_high = False
+        self.open_lo, self.open_hi = 0.0, 0.0
+        self.taken: list[tuple[float, float, float, float]] = []
+
+    def uniform(self, span: tuple[float, float]) -> float:
+        return self.b.uniform(span)
+
+    def open_y(self, half: float) -> float:
+        """A y on the open floor for something ``half`` wide either side of it."""
+        return self.uniform((self.open_lo + half, max(self.open_lo + half, self.open_hi - half)))
+
+    def place(self, sx: float, sy: float, tries: int = 30) -> tuple[float, float] | None:
+        """The centre of a free (sx, sy) footprint [m] on the open floor, 0.4 m clear of every
+        taken one (then taken too); None after ``tries`` draws."""
+        for _ in range(tries):
+            cx = self.uniform((1.0 + sx / 2, self.length - 1.0 - sx / 2))
+            cy = self.open_y(sy / 2)
+            rect = (cx - sx / 2 - 0.4, cy - sy / 2 - 0.4, cx + sx / 2 + 0.4, cy + sy / 2 + 0.4)
+            if _free(rect, self.taken):
+                self.taken.append(rect)
+                return cx, cy
+        return None
+
+
 def generate_scene(seed: int, config: SceneConfig | None = None) -> Scene:
     """A procedural warehouse, the same for the same (seed, config).
 
     Layout: shelf rows along x on one side, an open floor on the other with pillars, pallets,
     glass partitions with a glass door, mirror panels, glossy floor zones; windows on the walls,
-    skylights and lamps on the ceiling."""
+    skylights and lamps on the ceiling. The steps draw from one random stream in this order."""
     cfg = config or SceneConfig()
-    rng = np.random.default_rng(seed)
-    b = _Builder(rng)
-    length, width, height = b.uniform(cfg.length_m), b.uniform(cfg.width_m), b.uniform(cfg.height_m)
-    hz = cfg.hazard_density
+    hall = _Hall(np.random.default_rng(seed), cfg)
+    _shelf_rows(hall)
+    rooms = _glass_rooms(hall)
+    _pillars(hall, rooms)
+    _glass_partitions(hall)
+    _glass_door_wall(hall)
+    _mirrors(hall)
+    _glossy_floors(hall)
+    _windows_and_skylights(hall)
+    _lamps(hall)
+    _pallets(hall)
+    scene = Scene(
+        name=f"warehouse_{seed}",
+        bounds=(
+            (0.0, 0.0, 0.0),
+            (round(hall.length, 3), round(hall.width, 3), round(hall.height, 3)),
+        ),
+        boxes=hall.b.boxes,
+        lights=hall.b.lights,
+    )
+    logger.debug(
+        "generated %s: %d boxes, %d lights", scene.name, len(scene.boxes), len(scene.lights)
+    )
+    return scene
 
-    # Shelves on one side (y high or y low), leaving an open floor of at least ~40% of the width.
+
+def _shelf_rows(hall: _Hall) -> None:
+    """Shelves along x on one side (y high or y low), leaving an open floor of at least ~40 %
+    of the width; sets the hall's open floor."""
+    cfg, rng, width = hall.cfg, hall.rng, hall.width
     rows = int(rng.integers(cfg.shelf_rows[0], cfg.shelf_rows[1] + 1))
-    shelves_high = bool(rng.random() < 0.5)
-    aisle = b.uniform(cfg.aisle_width_m)
+    hall.shelves_high = bool(rng.random() < 0.5)
+    aisle = hall.uniform(cfg.aisle_width_m)
     depth = 1.0
-    taken: list[tuple[float, float, float, float]] = []
     max_rows = int((width * 0.6 - 1.0) // (depth + aisle))
     rows = max(1, min(rows, max_rows))
     for r in range(rows):
         offset = 1.0 + aisle / 2 + depth / 2 + r * (depth + aisle) if r else 1.2 + depth / 2
-        y = width - offset if shelves_high else offset
+        y = width - offset if hall.shelves_high else offset
         x = 1.5
-        shelf_h = b.uniform(cfg.shelf_height_m)
-        while x < length - 3.0:
-            unit = b.uniform((2.0, 3.0))
-            if x + unit > length - 1.5:
+        shelf_h = hall.uniform(cfg.shelf_height_m)
+        while x < hall.length - 3.0:
+            unit = hall.uniform((2.0, 3.0))
+            if x + unit > hall.length - 1.5:
                 break
-            _shelf_unit(b, x, x + unit, y, depth, shelf_h, cfg.clutter)
+            _shelf_unit(hall.b, x, x + unit, y, depth, shelf_h, cfg.clutter)
             x += unit
             if rng.random() < 0.25:
-                x += b.uniform((2.0, 3.0))  # a cross aisle
-        taken.append((1.4, y - depth / 2 - 0.3, x + 0.1, y + depth / 2 + 0.3))
-    shelf_edge = (
-        width - (1.0 + rows * (depth + aisle)) if shelves_high else 1.0 + rows * (depth + aisle)
-    )
-    open_lo, open_hi = (0.6, shelf_edge - 0.6) if shelves_high else (shelf_edge + 0.6, width - 0.6)
+                x += hall.uniform((2.0, 3.0))  # a cross aisle
+        hall.taken.append((1.4, y - depth / 2 - 0.3, x + 0.1, y + depth / 2 + 0.3))
+    if hall.shelves_high:
+        shelf_edge = width - (1.0 + rows * (depth + aisle))
+        hall.open_lo, hall.open_hi = 0.6, shelf_edge - 0.6
+    else:
+        shelf_edge = 1.0 + rows * (depth + aisle)
+        hall.open_lo, hall.open_hi = shelf_edge + 0.6, width - 0.6
 
-    def place(sx: float, sy: float, tries: int = 30) -> tuple[float, float] | None:
-        for _ in range(tries):
-            cx = b.uniform((1.0 + sx / 2, length - 1.0 - sx / 2))
-            cy = b.uniform((open_lo + sy / 2, max(open_lo + sy / 2, open_hi - sy / 2)))
-            rect = (cx - sx / 2 - 0.4, cy - sy / 2 - 0.4, cx + sx / 2 + 0.4, cy + sy / 2 + 0.4)
-            if _free(rect, taken):
-                taken.append(rect)
-                return cx, cy
-        return None
 
-    # Glass rooms before the pillars, while the open floor is empty (a pillar is left out where
-    # a room stands). Views from inside look out through panes on every side: the hardest case
-    # for the reliability student.
+def _glass_rooms(hall: _Hall) -> list[tuple[float, float, float, float]]:
+    """Up to two glass rooms on the open floor, placed before the pillars while the floor is
+    empty; their footprints (a pillar is left out where a room stands). Views from inside look
+    out through panes on every side: the hardest case for the reliability student."""
     rooms: list[tuple[float, float, float, float]] = []
-    if cfg.glass_room_p > 0:
+    if hall.cfg.glass_room_p > 0:
         for _ in range(2):
-            if rng.random() < cfg.glass_room_p:
-                before = len(taken)
-                _glass_room(b, place, height, open_hi - open_lo)
-                rooms.extend(taken[before:])
+            if hall.rng.random() < hall.cfg.glass_room_p:
+                before = len(hall.taken)
+                _glass_room(hall.b, hall.place, hall.height, hall.open_hi - hall.open_lo)
+                rooms.extend(hall.taken[before:])
+    return rooms
 
-    # Pillars on a grid over the open floor, except inside a glass room.
-    nx = max(1, int(length // cfg.pillar_spacing_m))
+
+def _pillars(hall: _Hall, rooms: list[tuple[float, float, float, float]]) -> None:
+    """Pillars on a grid along the open floor, except inside a glass room."""
+    nx = max(1, int(hall.length // hall.cfg.pillar_spacing_m))
     for i in range(1, nx + 1):
-        px = i * length / (nx + 1)
-        py = (open_lo + open_hi) / 2 + b.uniform((-0.5, 0.5))
+        px = i * hall.length / (nx + 1)
+        py = (hall.open_lo + hall.open_hi) / 2 + hall.uniform((-0.5, 0.5))
         if not _free((px - 0.2, py - 0.2, px + 0.2, py + 0.2), rooms):
             continue
-        b.box((px, py, height / 2), (0.4, 0.4, height), Material.DIFFUSE)
-        taken.append((px - 0.5, py - 0.5, px + 0.5, py + 0.5))
+        hall.b.box((px, py, hall.height / 2), (0.4, 0.4, hall.height), Material.DIFFUSE)
+        hall.taken.append((px - 0.5, py - 0.5, px + 0.5, py + 0.5))
 
-    # Glass partitions: a line of panes between thin posts, sometimes across the open floor.
-    for _ in range(1 + round(hz * 3)):
+
+def _glass_partitions(hall: _Hall) -> None:
+    """Lines of glass panes between thin posts, sometimes across the open floor."""
+    b, rng = hall.b, hall.rng
+    for _ in range(1 + round(hall.cfg.hazard_density * 3)):
         panes = int(rng.integers(1, 4))
-        pane_w = b.uniform((1.0, 1.6))
+        pane_w = hall.uniform((1.0, 1.6))
         total = panes * pane_w
         along_x = bool(rng.random() < 0.5)
-        sx, sy = (total, 0.1) if along_x else (0.1, min(total, open_hi - open_lo - 0.2))
+        sx, sy = (total, 0.1) if along_x else (0.1, min(total, hall.open_hi - hall.open_lo - 0.2))
         if not along_x:
             panes = max(1, int(sy // pane_w))
             total = panes * pane_w
             sy = total
-        spot = place(sx, sy)
+        spot = hall.place(sx, sy)
         if spot is None:
             continue
         cx, cy = spot
-        pane_h = b.uniform((2.0, min(3.0, height - 0.5)))
+        pane_h = hall.uniform((2.0, min(3.0, hall.height - 0.5)))
         for k in range(panes):
             t = -total / 2 + (k + 0.5) * pane_w
             c = (cx + t, cy) if along_x else (cx, cy + t)
@@ -397,114 +454,102 @@ def generate_scene(seed: int, config: SceneConfig | None = None) -> Scene:
             c = (cx + t, cy) if along_x else (cx, cy + t)
             b.box((c[0], c[1], pane_h / 2), (0.05, 0.05, pane_h), Material.DIFFUSE)
 
-    # A wall segment with a closed glass door across part of the open floor.
-    if rng.random() < 0.3 + 0.6 * hz:
-        spot = place(3.2, 0.2)
-        if spot is not None:
-            cx, cy = spot
-            door_h = 2.1
-            for side in (-1, 1):
-                b.box((cx + side * 1.05, cy, 1.2), (1.1, 0.12, 2.4), Material.DIFFUSE)
-            b.box((cx, cy, door_h / 2 + 0.01), (0.98, 0.02, door_h), Material.GLASS)
-            b.box((cx, cy, (door_h + 2.4) / 2 + 0.01), (1.0, 0.12, 2.4 - door_h), Material.DIFFUSE)
 
-    # Mirror panels on the walls (facing in) and free-standing.
-    for _ in range(round(hz * 3)):
-        w, h = b.uniform((1.0, 2.0)), b.uniform((1.5, 2.2))
+def _glass_door_wall(hall: _Hall) -> None:
+    """Sometimes a wall segment with a closed glass door across part of the open floor."""
+    if hall.rng.random() >= 0.3 + 0.6 * hall.cfg.hazard_density:
+        return
+    spot = hall.place(3.2, 0.2)
+    if spot is None:
+        return
+    b, (cx, cy) = hall.b, spot
+    door_h = 2.1
+    for side in (-1, 1):
+        b.box((cx + side * 1.05, cy, 1.2), (1.1, 0.12, 2.4), Material.DIFFUSE)
+    b.box((cx, cy, door_h / 2 + 0.01), (0.98, 0.02, door_h), Material.GLASS)
+    b.box((cx, cy, (door_h + 2.4) / 2 + 0.01), (1.0, 0.12, 2.4 - door_h), Material.DIFFUSE)
+
+
+def _mirrors(hall: _Hall) -> None:
+    """Mirror panels on the walls (facing in) and free-standing."""
+    b, rng = hall.b, hall.rng
+    for _ in range(round(hall.cfg.hazard_density * 3)):
+        w, h = hall.uniform((1.0, 2.0)), hall.uniform((1.5, 2.2))
         z = 0.3 + h / 2
         wall = int(rng.integers(0, 3))
         if wall == 0:
-            b.box(
-                (b.uniform((1.5, length - 1.5)), 0.015 if shelves_high else width - 0.015, z),
-                (w, 0.02, h),
-                Material.MIRROR,
-            )
+            y = 0.015 if hall.shelves_high else hall.width - 0.015
+            b.box((hall.uniform((1.5, hall.length - 1.5)), y, z), (w, 0.02, h), Material.MIRROR)
         elif wall == 1:
-            b.box(
-                (0.015, b.uniform((open_lo + w / 2, max(open_lo + w / 2, open_hi - w / 2))), z),
-                (0.02, w, h),
-                Material.MIRROR,
-            )
+            b.box((0.015, hall.open_y(w / 2), z), (0.02, w, h), Material.MIRROR)
         else:
-            spot = place(w, 0.1)
+            spot = hall.place(w, 0.1)
             if spot is not None:
-                b.box(
-                    (spot[0], spot[1], z), (w, 0.02, h), Material.MIRROR, yaw=b.uniform((-0.4, 0.4))
-                )
+                yaw = hall.uniform((-0.4, 0.4))
+                b.box((spot[0], spot[1], z), (w, 0.02, h), Material.MIRROR, yaw=yaw)
 
-    # Glossy floor zones (polished concrete, spills).
-    for _ in range(round(hz * 3)):
-        sx, sy = b.uniform((1.5, 5.0)), b.uniform((1.0, min(4.0, open_hi - open_lo)))
-        cx = b.uniform((sx / 2 + 0.2, length - sx / 2 - 0.2))
-        cy = b.uniform((open_lo + sy / 2, max(open_lo + sy / 2, open_hi - sy / 2)))
-        b.box((cx, cy, 0.005), (sx, sy, 0.01), Material.GLOSSY)
 
-    # Bright windows on the end walls and the open side wall, skylights in the ceiling.
+def _glossy_floors(hall: _Hall) -> None:
+    """Glossy floor zones (polished concrete, spills)."""
+    for _ in range(round(hall.cfg.hazard_density * 3)):
+        sx = hall.uniform((1.5, 5.0))
+        sy = hall.uniform((1.0, min(4.0, hall.open_hi - hall.open_lo)))
+        cx = hall.uniform((sx / 2 + 0.2, hall.length - sx / 2 - 0.2))
+        cy = hall.open_y(sy / 2)
+        hall.b.box((cx, cy, 0.005), (sx, sy, 0.01), Material.GLOSSY)
+
+
+def _windows_and_skylights(hall: _Hall) -> None:
+    """Bright windows on the end walls and the open side wall, skylights in the ceiling."""
+    b, rng, length, width = hall.b, hall.rng, hall.length, hall.width
+    hz = hall.cfg.hazard_density
     for _ in range(round(hz * 3)):
-        w, h = b.uniform((1.2, 3.0)), b.uniform((0.8, 1.5))
-        z = b.uniform((1.8, height - h / 2 - 0.3))
+        w, h = hall.uniform((1.2, 3.0)), hall.uniform((0.8, 1.5))
+        z = hall.uniform((1.8, hall.height - h / 2 - 0.3))
         choice = int(rng.integers(0, 3))
         if choice == 0:
-            b.box(
-                (0.025, b.uniform((open_lo + w / 2, max(open_lo + w / 2, open_hi - w / 2))), z),
-                (0.05, w, h),
-                Material.EMITTER,
-            )
+            b.box((0.025, hall.open_y(w / 2), z), (0.05, w, h), Material.EMITTER)
         elif choice == 1:
-            b.box(
-                (
-                    length - 0.025,
-                    b.uniform((open_lo + w / 2, max(open_lo + w / 2, open_hi - w / 2))),
-                    z,
-                ),
-                (0.05, w, h),
-                Material.EMITTER,
-            )
+            b.box((length - 0.025, hall.open_y(w / 2), z), (0.05, w, h), Material.EMITTER)
         else:
-            y = 0.025 if shelves_high else width - 0.025
-            b.box((b.uniform((w, length - w)), y, z), (w, 0.05, h), Material.EMITTER)
+            y = 0.025 if hall.shelves_high else width - 0.025
+            b.box((hall.uniform((w, length - w)), y, z), (w, 0.05, h), Material.EMITTER)
     for _ in range(round(hz * 2)):
         b.box(
-            (b.uniform((2.0, length - 2.0)), b.uniform((2.0, width - 2.0)), height - 0.025),
-            (b.uniform((1.0, 2.5)), b.uniform((1.0, 2.5)), 0.05),
+            (
+                hall.uniform((2.0, length - 2.0)),
+                hall.uniform((2.0, width - 2.0)),
+                hall.height - 0.025,
+            ),
+            (hall.uniform((1.0, 2.5)), hall.uniform((1.0, 2.5)), 0.05),
             Material.EMITTER,
         )
 
-    # Lamps: a point light and a small emitting tube below the ceiling on a grid.
-    lx = max(1, int(length // cfg.lamp_spacing_m))
-    ly = max(1, int(width // cfg.lamp_spacing_m))
+
+def _lamps(hall: _Hall) -> None:
+    """A point light and a small emitting tube below the ceiling, on a grid."""
+    lx = max(1, int(hall.length // hall.cfg.lamp_spacing_m))
+    ly = max(1, int(hall.width // hall.cfg.lamp_spacing_m))
     for i in range(lx):
         for j in range(ly):
-            x = (i + 0.5) * length / lx
-            y = (j + 0.5) * width / ly
-            z = height - 0.3
-            b.light((x, y, z - 0.05), cfg.lamp_intensity)
-            b.box((x, y, z), (0.8, 0.12, 0.05), Material.EMITTER)
+            x = (i + 0.5) * hall.length / lx
+            y = (j + 0.5) * hall.width / ly
+            z = hall.height - 0.3
+            hall.b.light((x, y, z - 0.05), hall.cfg.lamp_intensity)
+            hall.b.box((x, y, z), (0.8, 0.12, 0.05), Material.EMITTER)
 
-    # Loose pallets with cargo on the open floor.
-    for _ in range(round(cfg.clutter * 6)):
-        yaw = float(rng.choice([0.0, math.pi / 2])) + b.uniform((-0.2, 0.2))
-        spot = place(1.4, 1.4)
+
+def _pallets(hall: _Hall) -> None:
+    """Loose pallets, most with cargo, on the open floor."""
+    b, rng = hall.b, hall.rng
+    for _ in range(round(hall.cfg.clutter * 6)):
+        yaw = float(rng.choice([0.0, math.pi / 2])) + hall.uniform((-0.2, 0.2))
+        spot = hall.place(1.4, 1.4)
         if spot is None:
             continue
         cx, cy = spot
         b.box((cx, cy, 0.075), (1.2, 0.8, 0.15), Material.DIFFUSE, yaw=yaw)
         if rng.random() < 0.8:
-            h = b.uniform((0.4, 1.4))
-            b.box(
-                (cx, cy, 0.15 + h / 2),
-                (b.uniform((0.8, 1.15)), b.uniform((0.6, 0.78)), h),
-                Material.DIFFUSE,
-                yaw=yaw,
-            )
-
-    scene = Scene(
-        name=f"warehouse_{seed}",
-        bounds=((0.0, 0.0, 0.0), (round(length, 3), round(width, 3), round(height, 3))),
-        boxes=b.boxes,
-        lights=b.lights,
-    )
-    logger.debug(
-        "generated %s: %d boxes, %d lights", scene.name, len(scene.boxes), len(scene.lights)
-    )
-    return scene
+            h = hall.uniform((0.4, 1.4))
+            size = (hall.uniform((0.8, 1.15)), hall.uniform((0.6, 0.78)), h)
+            b.box((cx, cy, 0.15 + h / 2), size, Material.DIFFUSE, yaw=yaw)
