@@ -5,6 +5,7 @@ Supervisor as `trustnav up`), waits for each service's liveliness token, then co
 vehicles and publishes goals exactly as an operator's tool would, and watches the bus.
 """
 
+import itertools
 import json
 import logging
 import threading
@@ -433,7 +434,21 @@ def _await_services(
 
 
 def _fly(node, watcher, namespaces, starts, goal, config: DemoConfig, launcher, progress) -> None:
-    command_id = 1
+    """Take every vehicle off, fly it to its goal (each vehicle's goal is offset like its
+    start), and land it; the events go to each vehicle's log."""
+    commands = itertools.count(1)
+    _take_off(node, watcher, namespaces, config, commands)
+    progress("demo: airborne, flying to the goal")
+    goals = {}
+    for i, ns in enumerate(namespaces):
+        offset = np.asarray(starts[i]) - np.asarray(starts[0])
+        goals[ns] = tuple(float(v) for v in np.asarray(goal) + offset)
+    _to_goals(node, watcher, namespaces, goals, config, launcher, progress)
+    _land(node, watcher, namespaces, commands, progress)
+
+
+def _take_off(node, watcher, namespaces, config: DemoConfig, commands) -> None:
+    """GUIDED, arm and take off every vehicle, then wait until each is at its altitude."""
     for ns in namespaces:
         _wait(
             lambda ns=ns: watcher.latest(ns) is not None and watcher.latest(ns).link.connected,
@@ -446,8 +461,7 @@ def _fly(node, watcher, namespaces, starts, goal, config: DemoConfig, launcher, 
             ("arm", {}),
             ("takeoff", {"altitude_m": config.takeoff_altitude_m}),
         ):
-            _command(node, ns, action, command_id, **kwargs)
-            command_id += 1
+            _command(node, ns, action, next(commands), **kwargs)
         watcher.logs[ns].events.append(f"armed and took off to {config.takeoff_altitude_m} m")
     for ns in namespaces:
         _wait(
@@ -456,11 +470,12 @@ def _fly(node, watcher, namespaces, starts, goal, config: DemoConfig, launcher, 
             node,
             f"{ns} to reach {config.takeoff_altitude_m} m",
         )
-    progress("demo: airborne, flying to the goal")
-    goals = {}
-    for i, ns in enumerate(namespaces):
-        offset = np.asarray(starts[i]) - np.asarray(starts[0])
-        goals[ns] = tuple(float(v) for v in np.asarray(goal) + offset)
+
+
+def _to_goals(node, watcher, namespaces, goals, config: DemoConfig, launcher, progress) -> None:
+    """Publish each vehicle's goal (again every second: a restarted planner learns it again),
+    kill services on the configured schedule, until every vehicle reached its goal or the
+    timeout."""
     publishers = {ns: node.publisher(keys.PLANNER_GOAL.at(ns)) for ns in namespaces}
     flight_start = time.monotonic()
     for ns in namespaces:
@@ -469,7 +484,7 @@ def _fly(node, watcher, namespaces, starts, goal, config: DemoConfig, launcher, 
     last_goal_publish = 0.0
     while True:
         now = time.monotonic()
-        if now - last_goal_publish >= 1.0:  # republished: a restarted planner learns the goal again
+        if now - last_goal_publish >= 1.0:
             for ns in namespaces:
                 if watcher.logs[ns].reached_ns is None:
                     publishers[ns].put(
@@ -485,20 +500,15 @@ def _fly(node, watcher, namespaces, starts, goal, config: DemoConfig, launcher, 
             service, _ = kills.pop(0)
             _kill(launcher, service, watcher, progress)
         for ns in namespaces:
-            state = watcher.latest(ns)
-            if (
-                watcher.logs[ns].reached_ns is None
-                and state is not None
-                and (
-                    np.linalg.norm(np.asarray(state.pose.position) - goals[ns])
-                    <= config.goal_tolerance_m
-                )
-            ):
-                watcher.logs[ns].reached_ns = state.stamp_ns
-                watcher.logs[ns].events.append(f"goal reached after {now - flight_start:.1f} s")
-                progress(f"demo: {ns} reached the goal after {now - flight_start:.1f} s")
+            state, log = watcher.latest(ns), watcher.logs[ns]
+            if log.reached_ns is None and state is not None:
+                gap = np.linalg.norm(np.asarray(state.pose.position) - goals[ns])
+                if gap <= config.goal_tolerance_m:
+                    log.reached_ns = state.stamp_ns
+                    log.events.append(f"goal reached after {now - flight_start:.1f} s")
+                    progress(f"demo: {ns} reached the goal after {now - flight_start:.1f} s")
         if all(watcher.logs[ns].reached_ns is not None for ns in namespaces):
-            break
+            return
         if now - flight_start > config.timeout_s:
             for ns in namespaces:
                 if watcher.logs[ns].reached_ns is None:
@@ -506,13 +516,16 @@ def _fly(node, watcher, namespaces, starts, goal, config: DemoConfig, launcher, 
                         f"goal NOT reached within {config.timeout_s:.0f} s"
                     )
             progress(f"demo: timeout after {config.timeout_s:.0f} s")
-            break
+            return
         if node.wait(0.1):
             raise DemoError("interrupted")
+
+
+def _land(node, watcher, namespaces, commands, progress) -> None:
+    """Land every vehicle, wait until landed, and disarm."""
     for ns in namespaces:
         watcher.logs[ns].land_sent_ns = time.time_ns()
-        _command(node, ns, "land", command_id)
-        command_id += 1
+        _command(node, ns, "land", next(commands))
     _wait(
         lambda: all(
             watcher.latest(ns).landed or watcher.latest(ns).pose.position[2] < 0.15
@@ -533,10 +546,9 @@ def _fly(node, watcher, namespaces, starts, goal, config: DemoConfig, launcher, 
     for ns in namespaces:
         watcher.logs[ns].events.append("landed")
         try:
-            _command(node, ns, "disarm", command_id)
+            _command(node, ns, "disarm", next(commands))
         except DemoError as error:  # ArduPilot disarms by itself after landing
             watcher.logs[ns].events.append(f"disarm: {error}")
-        command_id += 1
 
 
 def _kill(launcher: Launcher, service: str, watcher: _Watcher, progress) -> None:
