@@ -427,32 +427,9 @@ def run_evaluation(
     if len(dataset) == 0:
         raise EvaluationError(f"{data_dir}: split '{split}' has no usable samples")
     horizon, dt_s = dataset.manifest.horizon, dataset.manifest.dt_s
-    for name, checkpoint in checkpoints.items():
-        mc = checkpoint.model.config
-        if mc.horizon != horizon or not math.isclose(mc.dt_s, dt_s):
-            raise EvaluationError(
-                f"variant '{name}' plans {mc.horizon} waypoints at {mc.dt_s} s, the dataset's "
-                f"trajectories are {horizon} at {dt_s} s"
-            )
+    _check_timing(checkpoints, horizon, dt_s)
     predictor = ReliabilityPredictor.load(reliability_checkpoint, threads=threads)
-    planners = {
-        method: Planner(
-            checkpoints[spec.checkpoint],
-            PlannerConfig(
-                sampler=SamplerConfig(
-                    num_candidates=num_candidates, steps=steps, guidance=spec.guidance
-                ),
-                max_subgoal_m=max_subgoal_m,
-                warm_start=False,
-                threads=threads,
-                seed=0,
-                # Rows without the reliability map's layers do not rank by it either.
-                w_safe=PlannerConfig.w_safe if spec.esdf == "full" else 0.0,
-            ),
-            planner_id=method,
-        )
-        for method, spec in DIFFUSION_METHODS.items()
-    }
+    planners = _planners(checkpoints, num_candidates, steps, max_subgoal_m, threads)
     mapping_config = MappingConfig()
     indices = pick_indices(len(dataset), n_samples)
     per_method: dict[str, list[dict[str, float]]] = {m: [] for m in METHODS}
@@ -470,32 +447,13 @@ def run_evaluation(
                 scenes[sample.scene_id] = load_scene(dataset.scene_file(sample.scene_id))
                 fields[sample.scene_id] = TrueDistanceField(scenes[sample.scene_id])
             truth = fields[sample.scene_id]
-            # The room's faces are the flight's known bounds: classical-depth plans within them,
-            # and so do our rows (they join the hard layer as the planner's geofence).
-            lo, hi = scenes[sample.scene_id].bounds_array
-            for planner in planners.values():
-                planner.config = replace(
-                    planner.config,
-                    geofence_min=tuple(float(v) for v in lo),
-                    geofence_max=tuple(float(v) for v in hi),
-                )
+            _set_geofence(planners, scenes[sample.scene_id])
             try:
                 inputs = sample_inputs(sample, predictor, mapping_config)
                 if not checked_tokens:
                     check_tokens(inputs.reliability, checkpoints, predictor.model_id)
                     checked_tokens = True
-                paths: dict[str, np.ndarray] = {}
-                for method, spec in DIFFUSION_METHODS.items():
-                    esdf = {"full": inputs.esdf_full, "depth": inputs.esdf_depth, None: None}[
-                        spec.esdf
-                    ]
-                    plan = planners[method].plan(
-                        inputs.state, inputs.goal, esdf, inputs.reliability, now_ns=STAMP
-                    )
-                    if plan.degraded:
-                        degraded[method] += 1
-                        logger.debug("%s sample %d: %s", method, i, "; ".join(plan.warnings))
-                    paths[method] = plan.waypoints.astype(np.float64)
+                paths = _plan_diffusion_rows(planners, inputs, degraded, i)
             except EvaluationError:
                 raise
             except ValueError as exc:
@@ -535,6 +493,71 @@ def run_evaluation(
     result.rows = summarize(per_method)
     result.classical_failures = failures
     return result
+
+
+def _check_timing(checkpoints: dict, horizon: int, dt_s: float) -> None:
+    """Every variant plans the dataset's horizon at its dt (EvaluationError naming it, else)."""
+    for name, checkpoint in checkpoints.items():
+        mc = checkpoint.model.config
+        if mc.horizon != horizon or not math.isclose(mc.dt_s, dt_s):
+            raise EvaluationError(
+                f"variant '{name}' plans {mc.horizon} waypoints at {mc.dt_s} s, the dataset's "
+                f"trajectories are {horizon} at {dt_s} s"
+            )
+
+
+def _planners(
+    checkpoints: dict, num_candidates: int, steps: int, max_subgoal_m: float, threads: int
+) -> dict[str, Planner]:
+    """One single-frame planner per diffusion row: no warm start, fixed noise."""
+    return {
+        method: Planner(
+            checkpoints[spec.checkpoint],
+            PlannerConfig(
+                sampler=SamplerConfig(
+                    num_candidates=num_candidates, steps=steps, guidance=spec.guidance
+                ),
+                max_subgoal_m=max_subgoal_m,
+                warm_start=False,
+                threads=threads,
+                seed=0,
+                # Rows without the reliability map's layers do not rank by it either.
+                w_safe=PlannerConfig.w_safe if spec.esdf == "full" else 0.0,
+            ),
+            planner_id=method,
+        )
+        for method, spec in DIFFUSION_METHODS.items()
+    }
+
+
+def _set_geofence(planners: dict[str, Planner], scene) -> None:
+    """The room's faces are the flight's known bounds: classical-depth plans within them, and
+    so do our rows (they join the hard layer as the planner's geofence)."""
+    lo, hi = scene.bounds_array
+    for planner in planners.values():
+        planner.config = replace(
+            planner.config,
+            geofence_min=tuple(float(v) for v in lo),
+            geofence_max=tuple(float(v) for v in hi),
+        )
+
+
+def _plan_diffusion_rows(
+    planners: dict[str, Planner], inputs, degraded: dict[str, int], index: int
+) -> dict[str, np.ndarray]:
+    """Each diffusion row's plan (H, 3) for one sample, on the map its row uses; degraded
+    plans counted per row."""
+    paths: dict[str, np.ndarray] = {}
+    for method, spec in DIFFUSION_METHODS.items():
+        esdf = {"full": inputs.esdf_full, "depth": inputs.esdf_depth, None: None}[spec.esdf]
+        plan = planners[method].plan(
+            inputs.state, inputs.goal, esdf, inputs.reliability, now_ns=STAMP
+        )
+        if plan.degraded:
+            degraded[method] += 1
+            logger.debug("%s sample %d: %s", method, index, "; ".join(plan.warnings))
+        paths[method] = plan.waypoints.astype(np.float64)
+    return paths
 
 
 # --------------------------------------------------------------------------------------------
