@@ -34,27 +34,10 @@ def _list_ablations() -> None:
 
 
 def _progress():
-    """A rich progress bar with an ETA per phase, as a callback (phase, done, total)."""
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+    """A progress bar with an ETA per phase, as a callback (phase, done, total)."""
+    from trustnav_bus.progress import progress_bar
 
-    bar = Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TextColumn("ETA"),
-        TimeRemainingColumn(),
-        console=Console(stderr=True),  # stdout is for --json
-        transient=False,
-    )
+    bar = progress_bar()
     tasks: dict[str, int] = {}
 
     def update(phase: str, done: int, total: int) -> None:

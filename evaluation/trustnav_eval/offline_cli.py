@@ -17,13 +17,12 @@ logger = logging.getLogger(__name__)
 
 
 class _progress_bar:
-    """A rich progress bar on stderr; the context value is a callback (done, total)."""
+    """A progress bar on stderr; the context value is a callback (done, total)."""
 
     def __init__(self, description: str) -> None:
-        from rich.console import Console
-        from rich.progress import Progress
+        from trustnav_bus.progress import progress_bar
 
-        self._progress = Progress(console=Console(stderr=True), transient=False)
+        self._progress = progress_bar()
         self._description = description
         self._task = None
 

@@ -88,17 +88,9 @@ def generate(
     An interrupted run resumes: finished shards are verified and kept. On a cluster, give every job
     the same options and its own --scene-start/--scenes range over one shared --out directory; the
     manifest lists every finished shard (run the full range once more at the end to re-verify)."""
-    from rich.console import Console
     from rich.markup import escape
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
 
+    from trustnav_bus.progress import progress_bar
     from trustnav_schemas.dataset import DatasetError
     from trustnav_sim.dataset import DatasetConfig, generate_dataset
     from trustnav_sim.scene import SceneConfig
@@ -122,19 +114,10 @@ def generate(
         )
     except ValueError as error:
         raise _fail(_one_line(error)) from None
-    console = Console(stderr=True)
-    progress = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("samples"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
-    )
+    progress = progress_bar()
     failure = None
     with progress:
-        task = progress.add_task("generating", total=scenes * samples_per_scene)
+        task = progress.add_task("generating samples", total=scenes * samples_per_scene)
 
         def on_shard(record, reused: bool) -> None:
             # A scene that ran out of attempts has fewer samples: advance by what it was worth.
@@ -155,7 +138,7 @@ def generate(
             failure = error
     if failure is not None:  # after the bar's last frame, so the error is the last line
         # One line, never wrapped at the terminal's width; the message is not markup.
-        console.print(f"[red]error:[/red] {escape(str(failure))}", soft_wrap=True)
+        progress.console.print(f"[red]error:[/red] {escape(str(failure))}", soft_wrap=True)
         raise typer.Exit(2)
     counts = manifest["counts"]
     _report_counts(out, counts, as_json, f"; dropped {counts['dropped']}")

@@ -21,6 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from trustnav_bus.progress import progress_bar
 from trustnav_planner.checkpoint import CARD_FILE, save_checkpoint, save_tensors
 from trustnav_planner.model import ConditionalUnet1D, DenoiserConfig
 from trustnav_planner.representation import REPRESENTATIONS, Normalizer
@@ -575,7 +576,7 @@ def train(
     gen = torch.Generator().manual_seed(config.seed * 1000 + rank + start_step)
     module.train()
     last_train, last_val = float("nan"), None
-    bar = _progress(progress and rank == 0)
+    bar = progress_bar(progress and rank == 0)
     with bar:
         task = bar.add_task("train planner", total=config.steps, completed=start_step)
         for step in range(start_step, config.steps):
@@ -623,26 +624,6 @@ def train(
     if world > 1:
         torch.distributed.barrier()
     return TrainResult(out_dir, config.steps, last_train, last_val, history)
-
-
-def _progress(enabled: bool) -> Any:
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeRemainingColumn,
-    )
-
-    return Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=Console(stderr=True),
-        disable=not enabled,
-    )
 
 
 def _save_train_state(

@@ -22,6 +22,7 @@ import torch.distributed as dist
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, Subset
 
+from trustnav_bus.progress import progress_bar
 from trustnav_reliability.checkpoint import (
     CARD_FILE,
     CheckpointError,
@@ -273,27 +274,6 @@ def validate(
     return result
 
 
-def _progress(enabled: bool):
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeRemainingColumn,
-    )
-
-    return Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        TextColumn("{task.fields[terms]}"),
-        console=Console(stderr=True),
-        disable=not enabled,
-    )
-
-
 def fit(cfg: TrainConfig, data: DataSplits) -> dict[str, Any]:
     """Train the student on ``data`` and write cfg.out; returns the final model card."""
     ddp = _setup_distributed(cfg.device)
@@ -398,7 +378,7 @@ def _fit(cfg: TrainConfig, data: DataSplits, ddp: _Dist) -> dict[str, Any]:
     started = time.monotonic()
     log_every = max(1, len(train_loader) // 10)
     card: dict[str, Any] = {}
-    with _progress(cfg.progress and ddp.main) as progress:
+    with progress_bar(cfg.progress and ddp.main, "{task.fields[terms]}") as progress:
         for epoch in range(start_epoch, cfg.epochs):
             if step >= total_steps:
                 break
