@@ -479,7 +479,6 @@ def train(
     if world > 1 and config.device.startswith("cuda"):
         config.device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
         torch.cuda.set_device(config.device)
-    device = torch.device(config.device)
     need_rel = config.variant == "full"
     train_arrays = load_split(data_dir, features_dir, "train", config.safe_map_size, need_rel)
     try:
@@ -487,143 +486,173 @@ def train(
     except (ValueError, FileNotFoundError) as exc:
         logger.warning("no validation split (%s): validation loss is not reported", exc)
         val_arrays = None
+    _size_denoiser(config.denoiser, data_dir, train_arrays)
+    run = _Training(config, train_arrays, val_arrays, out_dir, rank, world)
+    run.card_data.update(data=str(data_dir), features=str(features_dir))
+    if resume and (out_dir / TRAIN_STATE_JSON).is_file():
+        run.start_step, run.history = _load_train_state(
+            out_dir, run.model, run.optimizer, run.ema, config
+        )
+        logger.info("resuming %s at step %d", out_dir, run.start_step)
+    return run.fit(progress and rank == 0)
 
+
+def _size_denoiser(dcfg: DenoiserConfig, data_dir: Path, arrays: PlannerArrays) -> None:
+    """The denoiser's horizon, dt and token sizes from the dataset, then re-validated."""
     from trustnav_schemas.dataset import read_manifest
 
     manifest = read_manifest(data_dir)
-    dcfg = config.denoiser
     dcfg.horizon, dcfg.dt_s = manifest.horizon, manifest.dt_s
-    dcfg.n_image_tokens, dcfg.image_token_dim = train_arrays.image_tokens.shape[1:]
-    if train_arrays.reliability_tokens is not None:
-        dcfg.n_reliability_tokens, dcfg.reliability_token_dim = (
-            train_arrays.reliability_tokens.shape[1:]
+    dcfg.n_image_tokens, dcfg.image_token_dim = arrays.image_tokens.shape[1:]
+    if arrays.reliability_tokens is not None:
+        dcfg.n_reliability_tokens, dcfg.reliability_token_dim = arrays.reliability_tokens.shape[1:]
+    dcfg.__post_init__()
+
+
+class _Training:
+    """One training run: the model, its optimiser and EMA, the batchers, and the loop that
+    validates and writes checkpoints on rank 0."""
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        train_arrays: PlannerArrays,
+        val_arrays: PlannerArrays | None,
+        out_dir: Path,
+        rank: int,
+        world: int,
+    ) -> None:
+        self.config, self.out_dir, self.rank, self.world = config, out_dir, rank, world
+        self.train_arrays = train_arrays
+        self.device = torch.device(config.device)
+        self.normalizer = Normalizer.fit(train_arrays.trajectory, config.representation)
+        torch.manual_seed(config.seed)
+        self.model = ConditionalUnet1D(config.denoiser).to(self.device)
+        self.optimizer = torch.optim.AdamW(
+            self.model.parameters(), lr=config.lr, weight_decay=config.weight_decay
         )
-    dcfg.__post_init__()  # re-validate with the dataset's horizon and token sizes
+        self.ema = Ema(self.model, config.ema_decay)
+        self.start_step, self.history = 0, []
+        self.alphas = config.schedule.ddpm().alphas_cumprod.to(torch.float32)
+        self.batcher = Batcher(train_arrays, self.normalizer, self.device)
+        self.val_batcher = (
+            Batcher(val_arrays, self.normalizer, self.device) if val_arrays is not None else None
+        )
+        self.card_data = {
+            "n_train": len(train_arrays),
+            "n_val": len(val_arrays) if val_arrays is not None else 0,
+            "reliability_tokens_source": train_arrays.reliability_tokens_source,
+            "world_size": world,
+        }
 
-    normalizer = Normalizer.fit(train_arrays.trajectory, config.representation)
-    torch.manual_seed(config.seed)
-    model = ConditionalUnet1D(dcfg).to(device)
-    module: nn.Module = TrainingModule(model)
-    optimizer = torch.optim.AdamW(
-        model.parameters(), lr=config.lr, weight_decay=config.weight_decay
-    )
-    ema = Ema(model, config.ema_decay)
-    start_step, history = 0, []
-    if resume and (out_dir / TRAIN_STATE_JSON).is_file():
-        start_step, history = _load_train_state(out_dir, model, optimizer, ema, config)
-        logger.info("resuming %s at step %d", out_dir, start_step)
-    if world > 1:
-        module = nn.parallel.DistributedDataParallel(module)
+    def losses(self, module: nn.Module, index: torch.Tensor, batcher: Batcher, gen) -> dict:
+        config, arrays = self.config, self.train_arrays
+        return compute_losses(
+            module,
+            batcher.batch(index),
+            self.alphas,
+            config.schedule.num_train_timesteps,
+            self.normalizer,
+            config,
+            arrays.dt_s,
+            arrays.image_size,
+            gen,
+        )
 
-    scheduler = config.schedule.ddpm()
-    alphas = scheduler.alphas_cumprod.to(torch.float32)
-    batcher = Batcher(train_arrays, normalizer, device)
-    val_batcher = Batcher(val_arrays, normalizer, device) if val_arrays is not None else None
-    card_data = {
-        "data": str(data_dir),
-        "features": str(features_dir),
-        "n_train": len(train_arrays),
-        "n_val": len(val_arrays) if val_arrays is not None else 0,
-        "reliability_tokens_source": train_arrays.reliability_tokens_source,
-        "world_size": world,
-    }
+    def fit(self, show_progress: bool) -> TrainResult:
+        """Train from start_step to config.steps; returns the last losses and the history."""
+        config = self.config
+        module: nn.Module = TrainingModule(self.model)
+        if self.world > 1:
+            module = nn.parallel.DistributedDataParallel(module)
+        gen = torch.Generator().manual_seed(config.seed * 1000 + self.rank + self.start_step)
+        module.train()
+        last_train, last_val = float("nan"), None
+        bar = progress_bar(show_progress)
+        with bar:
+            task = bar.add_task("train planner", total=config.steps, completed=self.start_step)
+            for step in range(self.start_step, config.steps):
+                losses = self.step(module, step, gen)
+                last_train = float(losses["total"].detach())
+                done = step + 1
+                if done % config.val_every == 0 or done == config.steps:
+                    last_val = self.validate()
+                    self.history.append(
+                        {
+                            "step": done,
+                            "train": last_train,
+                            "val": last_val if last_val is not None else float("nan"),
+                            **{k: float(v.detach()) for k, v in losses.items() if k != "total"},
+                        }
+                    )
+                    logger.info("step %d train %.4f val %s", done, last_train, last_val)
+                if done % config.checkpoint_every == 0 or done == config.steps:
+                    self.write(done, last_train, last_val)
+                bar.update(task, advance=1, description=f"train planner loss {last_train:.4f}")
+        if self.world > 1:
+            torch.distributed.barrier()
+        return TrainResult(self.out_dir, config.steps, last_train, last_val, self.history)
 
-    def validate() -> float | None:
-        if val_batcher is None:
+    def step(self, module: nn.Module, step: int, gen: torch.Generator) -> dict:
+        """One optimiser step on a random batch; its losses (FloatingPointError if not finite)."""
+        config = self.config
+        for group in self.optimizer.param_groups:
+            group["lr"] = learning_rate(step, config)
+        index = torch.randint(0, self.batcher.n, (config.batch_size,), generator=gen)
+        losses = self.losses(module, index.to(self.device), self.batcher, gen)
+        self.optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        if config.grad_clip > 0:
+            nn.utils.clip_grad_norm_(self.model.parameters(), config.grad_clip)
+        self.optimizer.step()
+        self.ema.update(self.model, step)
+        total = float(losses["total"].detach())
+        if not math.isfinite(total):
+            raise FloatingPointError(
+                f"training loss became {total} at step {step}; terms: "
+                f"{ {k: float(v) for k, v in losses.items()} }"
+            )
+        return losses
+
+    def validate(self) -> float | None:
+        """The EMA weights' mean loss over val_batches fixed validation batches."""
+        if self.val_batcher is None:
             return None
-        eval_model = ConditionalUnet1D(dcfg).to(device)
-        ema.copy_to(eval_model)
+        config = self.config
+        eval_model = ConditionalUnet1D(config.denoiser).to(self.device)
+        self.ema.copy_to(eval_model)
         eval_model.eval()
         gen = torch.Generator().manual_seed(12345)
         totals = []
         with torch.no_grad():
             for _ in range(config.val_batches):
-                index = torch.randint(
-                    0, val_batcher.n, (min(config.batch_size, val_batcher.n),), generator=gen
-                )
-                losses = compute_losses(
-                    TrainingModule(eval_model),
-                    val_batcher.batch(index.to(device)),
-                    alphas,
-                    config.schedule.num_train_timesteps,
-                    normalizer,
-                    config,
-                    train_arrays.dt_s,
-                    train_arrays.image_size,
-                    gen,
+                n = self.val_batcher.n
+                index = torch.randint(0, n, (min(config.batch_size, n),), generator=gen)
+                losses = self.losses(
+                    TrainingModule(eval_model), index.to(self.device), self.val_batcher, gen
                 )
                 totals.append(float(losses["total"]))
         return float(np.mean(totals))
 
-    def write(step: int, train_loss: float, val_loss: float | None) -> None:
-        if rank != 0:
+    def write(self, step: int, train_loss: float, val_loss: float | None) -> None:
+        """The EMA checkpoint with its model card, and the state to resume from (rank 0)."""
+        if self.rank != 0:
             return
-        eval_model = ConditionalUnet1D(dcfg)
-        ema.copy_to(eval_model)
+        config = self.config
+        eval_model = ConditionalUnet1D(config.denoiser)
+        self.ema.copy_to(eval_model)
         card = {
             "model_id": f"planner-{config.representation}-{config.variant}-s{step}",
             "variant": config.variant,
             "representation": config.representation,
             "steps": step,
             "training": config.to_dict(),
-            **card_data,
+            **self.card_data,
             "metrics": {"train_loss": train_loss, "val_loss": val_loss},
             "written_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         }
-        save_checkpoint(out_dir, eval_model, normalizer, config.schedule, card)
-        _save_train_state(out_dir, model, optimizer, step, history, config)
-
-    gen = torch.Generator().manual_seed(config.seed * 1000 + rank + start_step)
-    module.train()
-    last_train, last_val = float("nan"), None
-    bar = progress_bar(progress and rank == 0)
-    with bar:
-        task = bar.add_task("train planner", total=config.steps, completed=start_step)
-        for step in range(start_step, config.steps):
-            for group in optimizer.param_groups:
-                group["lr"] = learning_rate(step, config)
-            index = torch.randint(0, batcher.n, (config.batch_size,), generator=gen).to(device)
-            losses = compute_losses(
-                module,
-                batcher.batch(index),
-                alphas,
-                config.schedule.num_train_timesteps,
-                normalizer,
-                config,
-                train_arrays.dt_s,
-                train_arrays.image_size,
-                gen,
-            )
-            optimizer.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            if config.grad_clip > 0:
-                nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-            optimizer.step()
-            ema.update(model, step)
-            last_train = float(losses["total"].detach())
-            if not math.isfinite(last_train):
-                raise FloatingPointError(
-                    f"training loss became {last_train} at step {step}; terms: "
-                    f"{ {k: float(v) for k, v in losses.items()} }"
-                )
-            done = step + 1
-            if done % config.val_every == 0 or done == config.steps:
-                last_val = validate()
-                history.append(
-                    {
-                        "step": done,
-                        "train": last_train,
-                        "val": last_val if last_val is not None else float("nan"),
-                        **{k: float(v.detach()) for k, v in losses.items() if k != "total"},
-                    }
-                )
-                logger.info("step %d train %.4f val %s", done, last_train, last_val)
-            if done % config.checkpoint_every == 0 or done == config.steps:
-                write(done, last_train, last_val)
-            bar.update(task, advance=1, description=f"train planner loss {last_train:.4f}")
-    if world > 1:
-        torch.distributed.barrier()
-    return TrainResult(out_dir, config.steps, last_train, last_val, history)
+        save_checkpoint(self.out_dir, eval_model, self.normalizer, config.schedule, card)
+        _save_train_state(self.out_dir, self.model, self.optimizer, step, self.history, config)
 
 
 def _save_train_state(
