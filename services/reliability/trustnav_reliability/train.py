@@ -294,135 +294,51 @@ def _fit(cfg: TrainConfig, data: DataSplits, ddp: _Dist) -> dict[str, Any]:
         )
     if cfg.resume and resume is None:
         logger.warning("--resume: no training state in %s, starting from scratch", out_dir)
-
-    image_teacher = load_reliability_teacher(cfg.teacher, device=str(ddp.device))
-    train_maps = val_maps = None
-    if image_teacher is not None:
-        train_maps = _compute_teacher_maps(image_teacher, data.train, "train")
-        val_maps = _compute_teacher_maps(image_teacher, data.val, "val")
-        del image_teacher
-    feature_teacher = None
-    if cfg.feature_teacher is not None:
-        feature_teacher = Dinov2FeatureTeacher(cfg.feature_teacher, cfg.feature_layers, ddp.device)
-        feature_note = f"on: {feature_teacher.name} layers {list(feature_teacher.layers)}"
-    else:
-        feature_note = "off: no --feature-teacher given, L_feat is not used"
-    if ddp.main:
-        logger.info("feature term %s", feature_note)
-
-    size = (cfg.student.input_height, cfg.student.input_width)
-    train_set = StudentDataset(data.train, size, cfg.augment, train_maps, seed=cfg.seed)
-    val_indices = range(ddp.rank, len(data.val), ddp.world)
-    val_set = Subset(StudentDataset(data.val, size, None, val_maps), list(val_indices))
-    if ddp.world > 1:
-        sampler = DistributedSampler(train_set, ddp.world, ddp.rank, shuffle=True, seed=cfg.seed)
-    else:
-        sampler = RandomSampler(train_set, generator=torch.Generator().manual_seed(cfg.seed))
-    # BatchNorm needs more than one sample per batch; keep full batches when there are enough.
-    drop_last = len(train_set) // ddp.world > cfg.batch_size
-    # Workers are not persistent: each epoch's workers copy the dataset with its new epoch.
-    train_loader = DataLoader(
-        train_set, cfg.batch_size, sampler=sampler, drop_last=drop_last, num_workers=cfg.num_workers
-    )
-    val_loader = DataLoader(val_set, cfg.batch_size, shuffle=False, num_workers=0)
-
+    teachers = _Teachers.load(cfg, data, ddp)
+    loaders = _Loaders.build(cfg, data, ddp, teachers)
     student = ReliabilityStudent(cfg.student)
     adapters = (
-        FeatureAdapters(cfg.student.hidden_sizes, feature_teacher.dim) if feature_teacher else None
+        FeatureAdapters(cfg.student.hidden_sizes, teachers.features.dim)
+        if teachers.features
+        else None
     )
     module = _Distill(student, adapters).to(ddp.device)
     optimizer = torch.optim.AdamW(module.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-
+    init_lineage = _load_init(cfg, student)
     start_epoch, step, history = 0, 0, []
-    init_lineage = None
-    if cfg.init is not None:
-        loaded, init_card = load_student(cfg.init)
-        if loaded.config != cfg.student:
-            raise CheckpointError(
-                f"--init {cfg.init}: its student config differs from this run's "
-                "(leave --student-config out to use the checkpoint's)"
-            )
-        student.load_state_dict(loaded.state_dict())
-        init_lineage = lineage(init_card)
-        logger.info("starting from the weights of %s (%s)", cfg.init, init_card.get("model_id"))
     if resume is not None:
-        tensors, meta = resume
-        card = read_card(out_dir)
-        if card["config"] != cfg.student.to_dict():
-            raise CheckpointError(
-                f"{out_dir}: --resume with a different student config than the card's"
-            )
-        loaded, _ = load_student(out_dir)
-        student.load_state_dict(loaded.state_dict())
-        if adapters is not None:
-            adapter_state = {
-                k[len("adapters.") :]: v for k, v in tensors.items() if k.startswith("adapters.")
-            }
-            if not adapter_state:
-                raise CheckpointError(
-                    f"{out_dir}: resumed run has a feature teacher, the saved one had none"
-                )
-            adapters.load_state_dict(adapter_state)
-        _restore_optimizer(optimizer, tensors, meta)
-        start_epoch, step, history = int(meta["epoch"]), int(meta["step"]), list(meta["history"])
-        logger.info("resumed %s at epoch %d, step %d", out_dir, start_epoch, step)
-
+        start_epoch, step, history = _restore(out_dir, resume, cfg, student, adapters, optimizer)
     model: nn.Module = module
     if ddp.world > 1:
         device_ids = [ddp.device.index] if ddp.device.type == "cuda" else None
         model = nn.parallel.DistributedDataParallel(module, device_ids=device_ids)
 
-    total_steps = cfg.epochs * len(train_loader)
+    total_steps = cfg.epochs * len(loaders.train)
     if cfg.max_steps is not None:
         total_steps = min(total_steps, cfg.max_steps)
     started = time.monotonic()
-    log_every = max(1, len(train_loader) // 10)
     card: dict[str, Any] = {}
     with progress_bar(cfg.progress and ddp.main, "{task.fields[terms]}") as progress:
         for epoch in range(start_epoch, cfg.epochs):
             if step >= total_steps:
                 break
-            if isinstance(sampler, DistributedSampler):
-                sampler.set_epoch(epoch)
-            else:
-                sampler.generator = torch.Generator().manual_seed(cfg.seed + epoch)
-            train_set.set_epoch(epoch)
+            loaders.start_epoch(epoch, cfg.seed)
             model.train()
-            sums: dict[str, float] = {}
-            batches = 0
-            task = progress.add_task(
-                f"epoch {epoch + 1}/{cfg.epochs}", total=len(train_loader), terms=""
+            step, train_means = _train_epoch(
+                model,
+                module,
+                optimizer,
+                loaders.train,
+                teachers.features,
+                cfg,
+                ddp,
+                progress,
+                epoch,
+                step,
+                total_steps,
             )
-            for batch in train_loader:
-                if step >= total_steps:
-                    break
-                for group in optimizer.param_groups:
-                    group["lr"] = lr_at(step, total_steps, cfg)
-                rgb, depth, teacher = _batch_to(batch, cfg.student, ddp.device)
-                out, adapted = model(rgb, depth)
-                teacher_feats = feature_teacher.features(batch["rgb"]) if feature_teacher else None
-                terms = distillation_loss(
-                    out.reliability, teacher, cfg.loss, adapted, teacher_feats
-                )
-                optimizer.zero_grad(set_to_none=True)
-                terms.total.backward()
-                nn.utils.clip_grad_norm_(module.parameters(), cfg.grad_clip)
-                optimizer.step()
-                step += 1
-                batches += 1
-                for k, v in terms.as_floats().items():
-                    sums[k] = sums.get(k, 0.0) + v
-                shown = " ".join(f"{k} {v / batches:.4f}" for k, v in sums.items())
-                shown += f" lr {optimizer.param_groups[0]['lr']:.2e}"
-                progress.update(task, advance=1, terms=shown)
-                if ddp.main and not progress.console.is_terminal and batches % log_every == 0:
-                    # No live bar in a log file or under torchrun: a line every tenth of an epoch.
-                    logger.info(
-                        "epoch %d step %d/%d: %s", epoch + 1, batches, len(train_loader), shown
-                    )
-            train_means = {k: v / max(1, batches) for k, v in sums.items()}
             val = (
-                validate(model, val_loader, cfg, data.material_names, ddp)
+                validate(model, loaders.val, cfg, data.material_names, ddp)
                 if len(data.val)
                 else None
             )
@@ -430,21 +346,198 @@ def _fit(cfg: TrainConfig, data: DataSplits, ddp: _Dist) -> dict[str, Any]:
             if ddp.main:
                 logger.info("epoch %d step %d train %s val %s", epoch + 1, step, train_means, val)
                 card = _card(
-                    cfg, data, ddp, history, step, time.monotonic() - started, feature_note
+                    cfg, data, ddp, history, step, time.monotonic() - started, teachers.note
                 )
                 if init_lineage is not None:
                     card["training"]["init_model_id"] = init_lineage[0]["model_id"]
                     card["lineage"] = init_lineage
-                model_id = save_student(out_dir, student, card)
-                card["model_id"] = model_id
-                opt_tensors, opt_meta = _optimizer_tensors(optimizer)
-                if adapters is not None:
-                    opt_tensors.update(
-                        {f"adapters.{k}": v for k, v in adapters.state_dict().items()}
-                    )
-                meta = {"epoch": epoch + 1, "step": step, "history": history, "optimizer": opt_meta}
-                save_train_state(out_dir, opt_tensors, meta)
+                card["model_id"] = save_student(out_dir, student, card)
+                _save_state(out_dir, optimizer, adapters, epoch, step, history)
     return card
+
+
+@dataclass
+class _Teachers:
+    """The image teacher's maps for each split (None: the dataset's stored ones), the feature
+    teacher (None: L_feat off) and a line saying which."""
+
+    train_maps: dict[int, np.ndarray] | None
+    val_maps: dict[int, np.ndarray] | None
+    features: Dinov2FeatureTeacher | None
+    note: str
+
+    @classmethod
+    def load(cls, cfg: TrainConfig, data: DataSplits, ddp: _Dist) -> _Teachers:
+        image_teacher = load_reliability_teacher(cfg.teacher, device=str(ddp.device))
+        train_maps = val_maps = None
+        if image_teacher is not None:
+            train_maps = _compute_teacher_maps(image_teacher, data.train, "train")
+            val_maps = _compute_teacher_maps(image_teacher, data.val, "val")
+            del image_teacher
+        features = None
+        if cfg.feature_teacher is not None:
+            features = Dinov2FeatureTeacher(cfg.feature_teacher, cfg.feature_layers, ddp.device)
+            note = f"on: {features.name} layers {list(features.layers)}"
+        else:
+            note = "off: no --feature-teacher given, L_feat is not used"
+        if ddp.main:
+            logger.info("feature term %s", note)
+        return cls(train_maps, val_maps, features, note)
+
+
+@dataclass
+class _Loaders:
+    """The training set with its sampler and loader, and the validation loader (this rank's
+    share of the validation split)."""
+
+    train_set: StudentDataset
+    sampler: DistributedSampler | RandomSampler
+    train: DataLoader
+    val: DataLoader
+
+    @classmethod
+    def build(cls, cfg: TrainConfig, data: DataSplits, ddp: _Dist, teachers: _Teachers) -> _Loaders:
+        size = (cfg.student.input_height, cfg.student.input_width)
+        train_set = StudentDataset(
+            data.train, size, cfg.augment, teachers.train_maps, seed=cfg.seed
+        )
+        val_indices = range(ddp.rank, len(data.val), ddp.world)
+        val_set = Subset(StudentDataset(data.val, size, None, teachers.val_maps), list(val_indices))
+        if ddp.world > 1:
+            sampler = DistributedSampler(
+                train_set, ddp.world, ddp.rank, shuffle=True, seed=cfg.seed
+            )
+        else:
+            sampler = RandomSampler(train_set, generator=torch.Generator().manual_seed(cfg.seed))
+        # BatchNorm needs more than one sample per batch; keep full batches when there are enough.
+        drop_last = len(train_set) // ddp.world > cfg.batch_size
+        # Workers are not persistent: each epoch's workers copy the dataset with its new epoch.
+        train = DataLoader(
+            train_set,
+            cfg.batch_size,
+            sampler=sampler,
+            drop_last=drop_last,
+            num_workers=cfg.num_workers,
+        )
+        val = DataLoader(val_set, cfg.batch_size, shuffle=False, num_workers=0)
+        return cls(train_set, sampler, train, val)
+
+    def start_epoch(self, epoch: int, seed: int) -> None:
+        """Each epoch its own shuffle and its own augmentation draws."""
+        if isinstance(self.sampler, DistributedSampler):
+            self.sampler.set_epoch(epoch)
+        else:
+            self.sampler.generator = torch.Generator().manual_seed(seed + epoch)
+        self.train_set.set_epoch(epoch)
+
+
+def _load_init(cfg: TrainConfig, student: ReliabilityStudent) -> list[dict[str, Any]] | None:
+    """--init: the student starts from a checkpoint's weights; returns that checkpoint's
+    lineage (None without --init)."""
+    if cfg.init is None:
+        return None
+    loaded, init_card = load_student(cfg.init)
+    if loaded.config != cfg.student:
+        raise CheckpointError(
+            f"--init {cfg.init}: its student config differs from this run's "
+            "(leave --student-config out to use the checkpoint's)"
+        )
+    student.load_state_dict(loaded.state_dict())
+    logger.info("starting from the weights of %s (%s)", cfg.init, init_card.get("model_id"))
+    return lineage(init_card)
+
+
+def _restore(
+    out_dir: Path,
+    resume: tuple[dict[str, torch.Tensor], dict],
+    cfg: TrainConfig,
+    student: ReliabilityStudent,
+    adapters: FeatureAdapters | None,
+    optimizer: torch.optim.Optimizer,
+) -> tuple[int, int, list]:
+    """--resume: the student, adapters and optimiser as saved; returns (epoch, step, history)."""
+    tensors, meta = resume
+    card = read_card(out_dir)
+    if card["config"] != cfg.student.to_dict():
+        raise CheckpointError(
+            f"{out_dir}: --resume with a different student config than the card's"
+        )
+    loaded, _ = load_student(out_dir)
+    student.load_state_dict(loaded.state_dict())
+    if adapters is not None:
+        adapter_state = {
+            k[len("adapters.") :]: v for k, v in tensors.items() if k.startswith("adapters.")
+        }
+        if not adapter_state:
+            raise CheckpointError(
+                f"{out_dir}: resumed run has a feature teacher, the saved one had none"
+            )
+        adapters.load_state_dict(adapter_state)
+    _restore_optimizer(optimizer, tensors, meta)
+    start_epoch, step, history = int(meta["epoch"]), int(meta["step"]), list(meta["history"])
+    logger.info("resumed %s at epoch %d, step %d", out_dir, start_epoch, step)
+    return start_epoch, step, history
+
+
+def _train_epoch(
+    model: nn.Module,
+    module: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    loader: DataLoader,
+    feature_teacher: Dinov2FeatureTeacher | None,
+    cfg: TrainConfig,
+    ddp: _Dist,
+    progress: Any,
+    epoch: int,
+    step: int,
+    total_steps: int,
+) -> tuple[int, dict[str, float]]:
+    """One epoch's optimiser steps (up to total_steps); returns the step reached and the
+    epoch's mean loss terms."""
+    sums: dict[str, float] = {}
+    batches = 0
+    log_every = max(1, len(loader) // 10)
+    task = progress.add_task(f"epoch {epoch + 1}/{cfg.epochs}", total=len(loader), terms="")
+    for batch in loader:
+        if step >= total_steps:
+            break
+        for group in optimizer.param_groups:
+            group["lr"] = lr_at(step, total_steps, cfg)
+        rgb, depth, teacher = _batch_to(batch, cfg.student, ddp.device)
+        out, adapted = model(rgb, depth)
+        teacher_feats = feature_teacher.features(batch["rgb"]) if feature_teacher else None
+        terms = distillation_loss(out.reliability, teacher, cfg.loss, adapted, teacher_feats)
+        optimizer.zero_grad(set_to_none=True)
+        terms.total.backward()
+        nn.utils.clip_grad_norm_(module.parameters(), cfg.grad_clip)
+        optimizer.step()
+        step += 1
+        batches += 1
+        for k, v in terms.as_floats().items():
+            sums[k] = sums.get(k, 0.0) + v
+        shown = " ".join(f"{k} {v / batches:.4f}" for k, v in sums.items())
+        shown += f" lr {optimizer.param_groups[0]['lr']:.2e}"
+        progress.update(task, advance=1, terms=shown)
+        if ddp.main and not progress.console.is_terminal and batches % log_every == 0:
+            # No live bar in a log file or under torchrun: a line every tenth of an epoch.
+            logger.info("epoch %d step %d/%d: %s", epoch + 1, batches, len(loader), shown)
+    return step, {k: v / max(1, batches) for k, v in sums.items()}
+
+
+def _save_state(
+    out_dir: Path,
+    optimizer: torch.optim.Optimizer,
+    adapters: FeatureAdapters | None,
+    epoch: int,
+    step: int,
+    history: list,
+) -> None:
+    """What --resume needs beyond the student: optimiser moments, adapters, epoch and step."""
+    opt_tensors, opt_meta = _optimizer_tensors(optimizer)
+    if adapters is not None:
+        opt_tensors.update({f"adapters.{k}": v for k, v in adapters.state_dict().items()})
+    meta = {"epoch": epoch + 1, "step": step, "history": history, "optimizer": opt_meta}
+    save_train_state(out_dir, opt_tensors, meta)
 
 
 def lineage(card: dict[str, Any]) -> list[dict[str, Any]]:
