@@ -242,9 +242,24 @@ def _report(config, quiet: bool) -> dict:
     run_file = config.out / runner.RUN_FILE
     if not run_file.is_file():
         raise runner.RunError(f"{config.out} holds no run ({runner.RUN_FILE} missing)")
-    rows = runner._read_jsonl(config.out / runner.FLIGHTS_FILE)
+    run = json.loads(run_file.read_text())
+    # The run's rows: a --resume with fewer methods or ablations leaves the others' rows in
+    # flights.jsonl, outside the run that run.json describes.
+    methods, ablations = set(run.get("methods", [])), {"", *run.get("ablations", [])}
+    rows, other = [], 0
+    for row in runner._read_jsonl(config.out / runner.FLIGHTS_FILE):
+        if row["method"] in methods and row.get("ablation", "") in ablations:
+            rows.append(row)
+        else:
+            other += 1
+    if other:
+        logger.warning(
+            "%d rows of %s are of methods or ablations no longer in its run: left out",
+            other,
+            config.out / runner.FLIGHTS_FILE,
+        )
     specs = [FlightSpec.from_json(r) for r in runner._read_jsonl(config.out / runner.PAIRS_FILE)]
-    return _write_reports(config, specs, rows, json.loads(run_file.read_text()), quiet)
+    return _write_reports(config, specs, rows, run, quiet)
 
 
 def _write_reports(config, specs, rows: list[dict], run: dict, quiet: bool) -> dict:

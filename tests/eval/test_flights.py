@@ -89,6 +89,16 @@ def test_same_command_same_flights_whatever_the_workers(scenes, tmp_path):
     assert again.returncode == 0, again.stderr
     assert json.loads(again.stdout)["ablations"] == json.loads(written)["ablations"]
     assert json.loads((tmp_path / "one" / "flights.json").read_text()) == json.loads(written)
+    # A row of a method the run no longer holds (an earlier --resume with more methods) is
+    # kept in flights.jsonl but left out of the run's report.
+    flights_file = tmp_path / "one" / "flights.jsonl"
+    foreign = json.loads(flights_file.read_text().splitlines()[0]) | {"method": "visual-only"}
+    with flights_file.open("a") as handle:
+        handle.write(json.dumps(foreign) + "\n")
+    again = eval_flights("--out", str(tmp_path / "one"), "--report", "--json")
+    assert again.returncode == 0, again.stderr
+    assert "left out" in again.stderr
+    assert json.loads((tmp_path / "one" / "flights.json").read_text()) == json.loads(written)
 
     # --only re-flies one of them bit-identically and records it for Foxglove.
     flight_id = sorted(a)[0][0]
