@@ -353,12 +353,14 @@ class Target:
 class Scores:
     """What choose_candidate weighs, per candidate (K,): total, the cost C plus w_unobserved x
     the unobserved share plus w_safe x C_safe; clearances, the least hard distance minus the
-    radius [m] (None: no hard layer); flyable, within the vehicle's limits; seen, mostly in
+    radius [m] (None: no hard layer), waypoint_clearances the same per waypoint (K, H);
+    flyable, within the vehicle's limits; seen, mostly in
     observed space (None: no map); unobserved, the unobserved share; safe, C_safe (None: not
     scored)."""
 
     total: np.ndarray
     clearances: np.ndarray | None
+    waypoint_clearances: np.ndarray | None
     flyable: np.ndarray
     seen: np.ndarray | None
     unobserved: np.ndarray | None
@@ -655,7 +657,8 @@ class Planner:
         without camera geometry is reported in ``warnings``."""
         cfg = self.config
         start_position = np.asarray(state.pose.position, dtype=np.float64)
-        clearances = self._clearances(candidates, cost_inputs)
+        waypoint_clearances = self._clearances(candidates, cost_inputs)
+        clearances = None if waypoint_clearances is None else waypoint_clearances.min(axis=-1)
         flyable = within_limits(candidates, self.dt_s, cfg.max_speed_mps, cfg.max_accel_mps2)
         unobserved = self._unobserved_shares(candidates, esdf, start_position)
         seen = None
@@ -679,7 +682,7 @@ class Planner:
                     reliability.T_world_camera.matrix(),
                 )
                 total = total + cfg.w_safe * safe
-        return Scores(total, clearances, flyable, seen, unobserved, safe)
+        return Scores(total, clearances, waypoint_clearances, flyable, seen, unobserved, safe)
 
     def _made_safe(
         self,
@@ -699,7 +702,7 @@ class Planner:
         if cfg.stop_short and not (flyable and (clearance is None or clearance >= 0)):
             unsafe = first_unsafe_waypoint(
                 waypoints,
-                self._waypoint_clearances(waypoints, cost_inputs),
+                None if scores.waypoint_clearances is None else scores.waypoint_clearances[chosen],
                 self.dt_s,
                 cfg.max_speed_mps,
                 cfg.max_accel_mps2,
@@ -715,8 +718,8 @@ class Planner:
             flyable = bool(
                 within_limits(waypoints[None], self.dt_s, cfg.max_speed_mps, cfg.max_accel_mps2)[0]
             )
-            clearances = self._clearances(waypoints[None], cost_inputs)
-            clearance = None if clearances is None else float(clearances[0])
+            clearances = self._clearances(waypoints, cost_inputs)
+            clearance = None if clearances is None else float(clearances.min())
         if not flyable:
             warnings.append(
                 f"no candidate keeps within {cfg.max_speed_mps} m/s and {cfg.max_accel_mps2} m/s^2: "
@@ -805,24 +808,13 @@ class Planner:
         return image_t, rel_t, warnings
 
     def _clearances(self, points_world: np.ndarray, cost_inputs: CostInputs) -> np.ndarray | None:
-        """Per trajectory (K, H, 3) world [m]: the least hard-layer distance minus the vehicle radius
-        [m] (negative: a waypoint enters an obstacle's radius); None without a hard layer."""
+        """Per waypoint of (..., H, 3) world trajectories: the hard-layer distance minus the
+        vehicle radius [m], (..., H) (negative: the waypoint enters an obstacle's radius); None
+        without a hard layer. A trajectory's clearance is its least waypoint's."""
         if cost_inputs.hard is None:
             return None
         distance = cost_inputs.hard.lookup(torch.from_numpy(np.asarray(points_world, np.float32)))
-        radius = self.config.sampler.costs.radius_m
-        return distance.amin(dim=-1).numpy().astype(np.float64) - radius
-
-    def _waypoint_clearances(
-        self, waypoints_world: np.ndarray, cost_inputs: CostInputs
-    ) -> np.ndarray | None:
-        """(H,) hard-layer distance minus the vehicle radius [m] at each waypoint of one (H, 3)
-        world trajectory; None without a hard layer."""
-        if cost_inputs.hard is None:
-            return None
-        points = torch.from_numpy(np.asarray(waypoints_world, np.float32))
-        distance = cost_inputs.hard.lookup(points).numpy().astype(np.float64)
-        return distance - self.config.sampler.costs.radius_m
+        return distance.numpy().astype(np.float64) - self.config.sampler.costs.radius_m
 
     def _unobserved_shares(
         self,
